@@ -1,0 +1,18 @@
+"""flexarm model library: the Hencky bar-chain arm and what acts on it.
+
+Nothing in this package knows about FMI; the FMU slaves in :mod:`fmu_src.slaves`
+are thin adapters over it. Units are SI throughout. Indices in docstrings are
+1-based like the paper and the public contract; arrays are 0-based.
+"""
+from .parameters import ArmParameters, ParameterError, DISCRETIZATIONS
+from .model import ArmModel
+from .plant import PlantSimulator, PlantInputs
+
+__all__ = [
+    "ArmParameters",
+    "ParameterError",
+    "DISCRETIZATIONS",
+    "ArmModel",
+    "PlantSimulator",
+    "PlantInputs",
+]

@@ -1,0 +1,228 @@
+"""Time integration of the plant with its energy ledger, inputs held over a step.
+
+:class:`PlantSimulator` owns the state of one arm and advances it over a
+communication step with the inputs held constant (zero-order hold), which is
+what a co-simulation slave does. The state vector is::
+
+    y = [q (n_q), dq (n_q), tau_f (n_links), W_in, W_damp, W_fric]
+
+The three work terms are integrated *with* the state, under the same error
+control, so the ledger ``E(t) - E(0) = W_in - W_damp - W_fric`` (with
+``E = E_kin + E_el + E_fric + E_grav``) closes to the integrator's tolerance.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .friction import friction_dissipation, friction_energy, friction_rate
+from .model import ArmModel
+from .parameters import ArmParameters
+
+#: Integration methods offered (scipy.integrate.solve_ivp names). LSODA switches
+#: between non-stiff Adams and stiff BDF by itself; Radau and BDF are implicit.
+METHODS = ("LSODA", "Radau", "BDF", "DOP853", "RK45")
+
+
+class IntegrationError(RuntimeError):
+    """The plant could not be advanced; the state is left as it was before the step."""
+
+
+@dataclass
+class PlantInputs:
+    """Inputs held over a step: joint torques ``tau`` (N m, (n_links,)), lumped
+    moments ``M`` (N m, (n_links, n_segments)), tip force ``F_tip`` (N, (2,))."""
+
+    tau: np.ndarray
+    M: np.ndarray
+    F_tip: np.ndarray = field(default_factory=lambda: np.zeros(2))
+
+    @classmethod
+    def zeros(cls, n_links: int, n_segments: int) -> "PlantInputs":
+        return cls(np.zeros(n_links), np.zeros((n_links, n_segments)), np.zeros(2))
+
+    def check_finite(self) -> None:
+        """Raise ``ValueError`` naming the first NaN/inf input (contract spelling)."""
+        for name, arr in (("tau", self.tau), ("M", self.M)):
+            a = np.asarray(arr, float)
+            bad = np.argwhere(~np.isfinite(a))
+            if bad.size:
+                idx = ",".join(str(int(k) + 1) for k in bad[0])
+                raise ValueError(f"input {name}[{idx}] = {a[tuple(bad[0])]!r} is not finite")
+        for k, name in enumerate(("F_tip_x", "F_tip_y")):
+            v = float(self.F_tip[k])
+            if not np.isfinite(v):
+                raise ValueError(f"input {name} = {v!r} is not finite")
+
+
+class PlantSimulator:
+    """One arm, its state and its energy ledger.
+
+    Parameters
+    ----------
+    params : ArmParameters
+    rtol, atol : float
+        Relative and absolute tolerances of the step integrator.
+    method : str
+        One of :data:`METHODS`.
+
+    Attributes
+    ----------
+    t : float
+        Current time (s).
+    y : ndarray
+        Current state (see module docstring).
+    """
+
+    def __init__(self, params: ArmParameters, rtol: float = 1e-8, atol: float = 1e-10,
+                 method: str = "LSODA"):
+        if method not in METHODS:
+            raise ValueError(f"invalid parameter method = {method!r}: must be one of {', '.join(METHODS)}")
+        for name, v in (("rtol", rtol), ("atol", atol)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"invalid parameter {name} = {v!r}: must be > 0 and finite")
+        self.params = params
+        self.model = ArmModel(params)
+        self.rtol, self.atol, self.method = float(rtol), float(atol), method
+        n = params.n_links
+        nq = self.model.n_q
+        self.n_q = nq
+        self._sl_q = slice(0, nq)
+        self._sl_dq = slice(nq, 2 * nq)
+        self._sl_tf = slice(2 * nq, 2 * nq + n)
+        self._i_w = 2 * nq + n
+        self.inputs = PlantInputs.zeros(n, params.n_segments)
+        self._first_step = None
+        self.reset()
+
+    # ----------------------------------------------------------------- state
+    def reset(self, theta0=None, dtheta0=None, phi0=None, dphi0=None, t0: float = 0.0) -> None:
+        """Set the initial state from joint and spring angles and rates; zero the ledger."""
+        p, m = self.params, self.model
+        n, N = p.n_links, p.n_segments
+        theta0 = np.zeros(n) if theta0 is None else np.asarray(theta0, float)
+        dtheta0 = np.zeros(n) if dtheta0 is None else np.asarray(dtheta0, float)
+        phi0 = np.zeros((n, N)) if phi0 is None else np.asarray(phi0, float)
+        dphi0 = np.zeros((n, N)) if dphi0 is None else np.asarray(dphi0, float)
+        y = np.zeros(self._i_w + 3)
+        y[self._sl_q] = m.coordinates_from(theta0, phi0)
+        y[self._sl_dq] = m.coordinates_from(dtheta0, dphi0)
+        if not np.all(np.isfinite(y)):
+            raise ValueError("initial state is not finite")
+        self.t = float(t0)
+        self.y = y
+        self.E0 = self.stored_energy()
+        self._first_step = None
+
+    @property
+    def q(self):
+        return self.y[self._sl_q]
+
+    @property
+    def dq(self):
+        return self.y[self._sl_dq]
+
+    @property
+    def tau_f(self):
+        return self.y[self._sl_tf]
+
+    # ------------------------------------------------------------------- rhs
+    def rhs(self, t, y, inputs: PlantInputs | None = None):
+        """Time derivative of the state with the given (held) inputs."""
+        p, m = self.params, self.model
+        u = self.inputs if inputs is None else inputs
+        n = p.n_links
+        q, dq, tau_f = y[self._sl_q], y[self._sl_dq], y[self._sl_tf]
+        dtheta = dq[:n]
+        Q_in = m.input_forces(q, u.tau, u.M, u.F_tip)
+        Q = Q_in + m.elastic_forces(q) + m.damping_forces(dq) + m.gravity_forces(q)
+        Q[:n] -= tau_f
+        ddq = m.accelerations(q, dq, Q)
+        out = np.empty_like(y)
+        out[self._sl_q] = dq
+        out[self._sl_dq] = ddq
+        out[self._sl_tf] = friction_rate(tau_f, dtheta, p.tau_S, p.tau_C, p.v_s, p.k_f)
+        out[self._i_w] = Q_in @ dq
+        out[self._i_w + 1] = m.damping_power(dq)
+        out[self._i_w + 2] = friction_dissipation(tau_f, dtheta, p.tau_S, p.tau_C, p.v_s, p.k_f)
+        return out
+
+    def advance(self, h: float, inputs: PlantInputs | None = None) -> None:
+        """Advance by ``h`` seconds with ``inputs`` held.
+
+        Raises
+        ------
+        ValueError
+            ``h`` not positive and finite, or an input not finite.
+        IntegrationError
+            The integrator failed or produced a non-finite state; the state is
+            unchanged, so the caller keeps everything up to the failure.
+        """
+        if not (np.isfinite(h) and h > 0):
+            raise ValueError(f"step size h = {h!r} must be > 0 and finite")
+        if inputs is not None:
+            inputs.check_finite()
+            self.inputs = inputs
+        u = self.inputs
+        first = self._first_step if self._first_step is not None and self._first_step < h else None
+        try:
+            sol = solve_ivp(lambda t, y: self.rhs(t, y, u), (self.t, self.t + h), self.y,
+                            method=self.method, rtol=self.rtol, atol=self.atol,
+                            first_step=first)
+        except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
+            raise IntegrationError(f"integration from t = {self.t:.9g} s over h = {h:g} s failed: {exc}") from exc
+        y_new = sol.y[:, -1]
+        if not sol.success or not np.all(np.isfinite(y_new)):
+            raise IntegrationError(f"integration from t = {self.t:.9g} s over h = {h:g} s failed: "
+                                   f"{sol.message if not sol.success else 'non-finite state'}")
+        if sol.t.size >= 2:
+            self._first_step = float(sol.t[-1] - sol.t[-2])
+        self.y = y_new
+        self.t = self.t + h
+
+    # ----------------------------------------------------------------- ledger
+    def stored_energy(self) -> float:
+        """``E_kin + E_el + E_fric + E_grav`` (J) at the current state."""
+        led = self.energy_ledger()
+        return led["E_kin"] + led["E_el"] + led["E_fric"] + led["E_grav"]
+
+    def energy_ledger(self) -> dict:
+        """The contract's ledger at the current state (J)."""
+        m, p = self.model, self.params
+        q, dq = self.q, self.dq
+        w = self.y[self._i_w:]
+        return {
+            "E_kin": m.kinetic_energy(q, dq),
+            "E_el": m.elastic_energy(q),
+            "E_fric": friction_energy(self.tau_f, p.k_f),
+            "E_grav": m.gravity_energy(q),
+            "W_in": float(w[0]),
+            "W_damp": float(w[1]),
+            "W_fric": float(w[2]),
+        }
+
+    def ledger_residual(self) -> float:
+        """``E(t) - E(0) - (W_in - W_damp - W_fric)`` (J); zero up to the tolerance."""
+        led = self.energy_ledger()
+        return self.stored_energy() - self.E0 - (led["W_in"] - led["W_damp"] - led["W_fric"])
+
+    # ---------------------------------------------------------------- outputs
+    def outputs(self) -> dict:
+        """Every contract output at the current state, as arrays (SI units)."""
+        m, p = self.model, self.params
+        n = p.n_links
+        q, dq = self.q, self.dq
+        tips = m.tip_positions(q)
+        out = {
+            "theta": q[:n].copy(),
+            "dtheta": dq[:n].copy(),
+            "phi": m.spring_angles(q),
+            "dphi": m.spring_angles(dq),
+            "x_tip": tips[:, 0],
+            "y_tip": tips[:, 1],
+            "tau_f": self.tau_f.copy(),
+        }
+        out.update(self.energy_ledger())
+        return out

@@ -1,0 +1,1 @@
+"""FMU slave sources: thin pythonfmu adapters over the model library."""

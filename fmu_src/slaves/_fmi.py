@@ -1,0 +1,178 @@
+"""The thin, shared FMI glue of the flexarm slaves (pythonfmu, FMI 2.0 co-simulation).
+
+What it adds to :class:`pythonfmu.Fmi2Slave`:
+
+* array variables (``L[1]``, ``phi[2,3]``) registered from numpy arrays, with
+  units and descriptions;
+* ``UnitDefinitions`` and a correct ``ModelStructure/InitialUnknowns`` in the
+  model description, so ``fmpy validate`` reports no problem;
+* a guard around every call into the model. pythonfmu turns any Python
+  exception into fmi2Fatal and then frees the Python instance, so the host's
+  next call on it can crash the process (see ``shared/docs/fmi-notes.md``).
+  Here no exception ever leaves the slave: errors are logged with status
+  fmi2Error, the instance is marked failed, and ``do_step`` returns ``False``
+  (fmi2Discard) with the state left as it was before the step.
+
+pythonfmu 0.7.0 ignores the return value of ``exit_initialization_mode``, so
+an invalid parameter cannot be reported as fmi2Error from that call itself: it
+is logged (status fmi2Error, naming the parameter and its value) when
+initialization ends, and every later ``doStep`` returns fmi2Discard, repeating
+the message. Outputs stay finite throughout.
+"""
+from __future__ import annotations
+
+import traceback
+from xml.etree.ElementTree import Element, SubElement
+
+import numpy as np
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+
+#: SI units used by the slaves, as exponents of the FMI base units.
+UNITS = {
+    "1": {},
+    "s": {"s": 1},
+    "m": {"m": 1},
+    "kg": {"kg": 1},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "N.m2": {"kg": 1, "m": 3, "s": -2},
+    "N.m.s": {"kg": 1, "m": 2, "s": -1},
+    "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
+    "N/m": {"kg": 1, "s": -2},
+    "N.s/m": {"kg": 1, "s": -1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "J": {"kg": 1, "m": 2, "s": -2},
+    "W": {"kg": 1, "m": 2, "s": -3},
+}
+
+
+def index_names(name: str, shape: tuple) -> list[tuple[str, tuple]]:
+    """FMI names and array indices of an array variable: ``L[1]``, ``phi[2,3]`` (1-based)."""
+    if shape == ():
+        return [(name, ())]
+    out = []
+    for idx in np.ndindex(*shape):
+        out.append((f"{name}[{','.join(str(k + 1) for k in idx)}]", idx))
+    return out
+
+
+class ModelSlave(Fmi2Slave):
+    """Base of the flexarm slaves: array variables, units, guarded calls."""
+
+    author = "flexarm"
+    license = "MIT"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._units: dict[str, str] = {}
+        self._arrays: dict[str, np.ndarray] = {}
+        self.failed_message: str | None = None
+
+    # ---------------------------------------------------------- declaration
+    def declare(self, name: str, causality: str, start, unit: str = "1", description: str = "",
+                shape: tuple = ()) -> np.ndarray:
+        """Register array (or scalar, ``shape=()``) Real variable ``name``.
+
+        ``causality`` is ``"parameter"``, ``"input"`` or ``"output"``. Returns the
+        backing array; writes from the host land in it, reads come from it.
+        """
+        arr = np.array(np.broadcast_to(np.asarray(start, float), shape), dtype=float)
+        self._arrays[name] = arr
+        caus = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
+                "output": Fmi2Causality.output}[causality]
+        var = {"parameter": Fmi2Variability.fixed, "input": Fmi2Variability.continuous,
+               "output": Fmi2Variability.continuous}[causality]
+        for fmi_name, idx in index_names(name, shape):
+            desc = description if not idx else f"{description}, {fmi_name}"
+            v = Real(fmi_name, causality=caus, variability=var, description=desc,
+                     getter=self._getter(name, idx), setter=self._setter(name, idx))
+            self.register_variable(v)
+            self._units[fmi_name] = unit
+        return arr
+
+    def declare_string(self, name: str, start: str, description: str = "") -> None:
+        """Register a fixed String parameter stored in attribute ``name``."""
+        setattr(self, name, start)
+        self.register_variable(String(name, causality=Fmi2Causality.parameter,
+                                      variability=Fmi2Variability.fixed, description=description))
+
+    def _getter(self, name, idx):
+        arrays = self._arrays
+        return lambda: float(arrays[name][idx])
+
+    def _setter(self, name, idx):
+        arrays = self._arrays
+
+        def set_value(v):
+            # Only store: validation happens when initialization ends, so a
+            # setter never raises into pythonfmu (which would be fmi2Fatal).
+            try:
+                arrays[name][idx] = float(v)
+            except (TypeError, ValueError):
+                arrays[name][idx] = np.nan
+        return set_value
+
+    def value(self, name: str) -> np.ndarray:
+        """The backing array of a declared variable."""
+        return self._arrays[name]
+
+    # ------------------------------------------------------------ guarding
+    def fail(self, message: str) -> None:
+        """Log ``message`` with status fmi2Error and mark the instance failed."""
+        self.failed_message = message
+        self.log(message, Fmi2Status.error)
+
+    def exit_initialization_mode(self):
+        try:
+            self.initialize()
+        except Exception as exc:  # noqa: BLE001 - nothing may escape into pythonfmu
+            self.fail(f"initialization refused: {exc}")
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        if self.failed_message is not None:
+            self.log(f"doStep refused at t = {current_time:.9g} s: {self.failed_message}",
+                     Fmi2Status.error)
+            return False
+        try:
+            self.step(current_time, step_size)
+            return True
+        except Exception as exc:  # noqa: BLE001
+            self.log(f"doStep at t = {current_time:.9g} s, h = {step_size:g} s failed: {exc}",
+                     Fmi2Status.error)
+            self.log(traceback.format_exc(), Fmi2Status.error, category="logAll")
+            return False
+
+    def initialize(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def step(self, current_time: float, step_size: float) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ XML
+    def to_xml(self, model_options=None):
+        root = super().to_xml(model_options or {})
+        used = sorted(set(self._units.values()))
+        ud = Element("UnitDefinitions")
+        for u in used:
+            ue = SubElement(ud, "Unit", name=u)
+            SubElement(ue, "BaseUnit", {k: str(v) for k, v in UNITS[u].items()})
+        root.insert(list(root).index(root.find("CoSimulation")) + 1, ud)
+        for sv in root.find("ModelVariables"):
+            unit = self._units.get(sv.get("name"))
+            real = sv.find("Real")
+            if unit is not None and real is not None and unit != "1":
+                real.set("unit", unit)
+        # Outputs are "calculated" (they depend on parameters and the initial
+        # state), so FMI 2.0 requires them in InitialUnknowns.
+        structure = root.find("ModelStructure")
+        outputs = structure.find("Outputs")
+        if outputs is not None:
+            iu = SubElement(structure, "InitialUnknowns")
+            for unknown in outputs:
+                SubElement(iu, "Unknown", index=unknown.get("index"))
+        return root

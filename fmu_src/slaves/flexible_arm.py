@@ -1,0 +1,120 @@
+"""FMU slave ``FlexibleArm``: the plant of :mod:`fmu_src.plant` behind FMI 2.0 CS.
+
+The topology (``N_LINKS``, ``N_SEGMENTS``, ``DISCRETIZATION``) is structural: it
+fixes the variable list, so each built FMU subclasses this with its own values
+in a uniquely named module (``FlexibleArm_2x4.py``; see ``harness/build.py``).
+"""
+from __future__ import annotations
+
+import numpy as np
+from pythonfmu.default_experiment import DefaultExperiment
+
+from fmu_src.parameters import LINK_PARAMETERS, SCALAR_PARAMETERS, ArmParameters
+from fmu_src.plant import METHODS, PlantInputs, PlantSimulator
+from fmu_src.slaves._fmi import ModelSlave
+
+#: Outputs: name -> (unit, description, per) with per "link", "spring" or "scalar".
+PLANT_OUTPUTS = {
+    "theta": ("rad", "joint angle theta_i", "link"),
+    "dtheta": ("rad/s", "joint speed", "link"),
+    "phi": ("rad", "spring angle phi_ij", "spring"),
+    "dphi": ("rad/s", "spring angle rate", "spring"),
+    "x_tip": ("m", "X0 coordinate of the tip of link i", "link"),
+    "y_tip": ("m", "Y0 coordinate of the tip of link i", "link"),
+    "tau_f": ("N.m", "friction torque of joint i (acts as -tau_f on theta_i)", "link"),
+    "E_kin": ("J", "kinetic energy", "scalar"),
+    "E_el": ("J", "elastic energy of the springs", "scalar"),
+    "E_fric": ("J", "energy stored in the friction states, tau_f^2/(2 k_f)", "scalar"),
+    "E_grav": ("J", "gravitational potential energy", "scalar"),
+    "W_in": ("J", "work done by all inputs since t = 0", "scalar"),
+    "W_damp": ("J", "energy dissipated by Rayleigh damping since t = 0", "scalar"),
+    "W_fric": ("J", "energy dissipated by joint friction since t = 0", "scalar"),
+}
+
+
+class FlexibleArmSlave(ModelSlave):
+    """Planar arm of Hencky bar-chain links (Giorgio and Del Vescovo), exact nonlinear dynamics."""
+
+    N_LINKS = 2
+    N_SEGMENTS = 4
+    DISCRETIZATION = "paper"
+
+    description = ("Planar multilink highly flexible arm: Hencky bar-chain links, hubs, payload, "
+                   "Rayleigh damping, dynamic joint friction; exact nonlinear Lagrangian dynamics")
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.modelName = "FlexibleArm"
+        n, N = self.N_LINKS, self.N_SEGMENTS
+        link, spring = (n,), (n, N)
+        for name, (default, unit, desc, _rule) in LINK_PARAMETERS.items():
+            self.declare(name, "parameter", default, unit, desc, link)
+        for name, (default, unit, desc, _rule) in SCALAR_PARAMETERS.items():
+            self.declare(name, "parameter", default, unit, desc)
+        self.declare("theta0", "parameter", 0.0, "rad", "initial joint angle", link)
+        self.declare("dtheta0", "parameter", 0.0, "rad/s", "initial joint speed", link)
+        self.declare("phi0", "parameter", 0.0, "rad", "initial spring angle", spring)
+        self.declare("dphi0", "parameter", 0.0, "rad/s", "initial spring angle rate", spring)
+        self.declare("tolerance", "parameter", 1e-8, "1",
+                     "relative tolerance of the step integrator (absolute = tolerance/100)")
+        self.declare_string("integrator", "LSODA",
+                            f"step integrator, one of {', '.join(METHODS)} (scipy.integrate)")
+        self.declare("tau", "input", 0.0, "N.m", "joint torque, works on theta_i", link)
+        self.declare("M", "input", 0.0, "N.m", "lumped moment, works on phi_ij", spring)
+        self.declare("F_tip_x", "input", 0.0, "N", "dead tip force on the last link, X0 component")
+        self.declare("F_tip_y", "input", 0.0, "N", "dead tip force on the last link, Y0 component")
+        shapes = {"link": link, "spring": spring, "scalar": ()}
+        for name, (unit, desc, per) in PLANT_OUTPUTS.items():
+            self.declare(name, "output", 0.0, unit, desc, shapes[per])
+        self.plant = None
+        try:
+            self.initialize()  # outputs are meaningful before initialization too
+        except Exception as exc:  # noqa: BLE001
+            self.fail(f"instantiation failed: {exc}")
+
+    # ------------------------------------------------------------------ model
+    def parameters(self) -> ArmParameters:
+        """The :class:`ArmParameters` of the current parameter values (validated)."""
+        v = self.value
+        kwargs = {name: v(name).copy() for name in LINK_PARAMETERS}
+        kwargs.update({name: float(v(name)) for name in SCALAR_PARAMETERS})
+        return ArmParameters(n_links=self.N_LINKS, n_segments=self.N_SEGMENTS,
+                             discretization=self.DISCRETIZATION, **kwargs)
+
+    def initialize(self) -> None:
+        params = self.parameters()
+        v = self.value
+        for name in ("theta0", "dtheta0", "phi0", "dphi0"):
+            bad = np.argwhere(~np.isfinite(v(name)))
+            if bad.size:
+                idx = ",".join(str(int(k) + 1) for k in bad[0])
+                raise ValueError(f"invalid parameter {name}[{idx}] = {v(name)[tuple(bad[0])]!r}: must be finite")
+        rtol = float(v("tolerance"))
+        if not (np.isfinite(rtol) and 0 < rtol < 1):
+            raise ValueError(f"invalid parameter tolerance = {rtol!r}: must be in (0, 1)")
+        if self.integrator not in METHODS:
+            raise ValueError(f"invalid parameter integrator = {self.integrator!r}: "
+                             f"must be one of {', '.join(METHODS)}")
+        self.plant = PlantSimulator(params, rtol=rtol, atol=rtol * 1e-2, method=self.integrator)
+        self.plant.reset(v("theta0"), v("dtheta0"), v("phi0"), v("dphi0"))
+        self.failed_message = None
+        self._publish()
+
+    def _inputs(self) -> PlantInputs:
+        v = self.value
+        return PlantInputs(v("tau").copy(), v("M").copy(),
+                           np.array([float(v("F_tip_x")), float(v("F_tip_y"))]))
+
+    def step(self, current_time: float, step_size: float) -> None:
+        if abs(current_time - self.plant.t) > 1e-9 * max(1.0, abs(current_time)):
+            raise ValueError(f"currentCommunicationPoint {current_time!r} does not match the "
+                             f"plant time {self.plant.t!r} (rollback needs FMU state)")
+        self.plant.t = current_time
+        self.plant.advance(step_size, self._inputs())
+        self._publish()
+
+    def _publish(self) -> None:
+        out = self.plant.outputs()
+        for name in PLANT_OUTPUTS:
+            self.value(name)[...] = out[name]

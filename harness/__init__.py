@@ -1,0 +1,2 @@
+"""flexarm harness: build the FMUs, co-simulate them, check and report."""
+__version__ = "0.1.0"
