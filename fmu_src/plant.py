@@ -26,7 +26,7 @@ from .parameters import ArmParameters
 METHODS = ("LSODA", "Radau", "BDF", "DOP853", "RK45")
 
 
-class IntegrationError(RuntimeError):
+class IntegrationError(ArithmeticError):
     """The plant could not be advanced; the state is left as it was before the step."""
 
 
@@ -50,7 +50,7 @@ class PlantInputs:
             bad = np.argwhere(~np.isfinite(a))
             if bad.size:
                 idx = ",".join(str(int(k) + 1) for k in bad[0])
-                raise ValueError(f"input {name}[{idx}] = {a[tuple(bad[0])]!r} is not finite")
+                raise ValueError(f"input {name}[{idx}] = {float(a[tuple(bad[0])])!r} is not finite")
         for k, name in enumerate(("F_tip_x", "F_tip_y")):
             v = float(self.F_tip[k])
             if not np.isfinite(v):

@@ -61,6 +61,27 @@ def index_names(name: str, shape: tuple) -> list[tuple[str, tuple]]:
     return out
 
 
+#: References that keep the slave modules' globals alive (see :func:`keep_module_dict`).
+_MODULE_DICT_REFS: list = []
+
+
+def keep_module_dict(module_globals: dict) -> None:
+    """Work around a reference-count bug of pythonfmu 0.7.0's loader.
+
+    At every ``fmi2Instantiate`` the loader (``findClass`` in its
+    ``PySlaveInstance.cpp``) takes the slave module's ``__dict__`` with
+    ``PyModule_GetDict`` (a borrowed reference), executes the module's source
+    again in it, and then releases it with ``Py_DECREF``: one reference too many
+    per instance. The dict is freed while the module still uses it, and the
+    next instantiation in the process reads freed memory (measured here: "module
+    has no attribute 'FlexibleArm'", segfaults, and "corrupted double-linked
+    list" at exit). The generated slave module calls this at top level, which
+    runs once at import and once more inside each re-execution, i.e. before each
+    of the loader's extra releases, so the count never reaches zero.
+    """
+    _MODULE_DICT_REFS.append(module_globals)
+
+
 class ModelSlave(Fmi2Slave):
     """Base of the flexarm slaves: array variables, units, guarded calls."""
 
@@ -141,10 +162,13 @@ class ModelSlave(Fmi2Slave):
         try:
             self.step(current_time, step_size)
             return True
-        except Exception as exc:  # noqa: BLE001
+        except (ValueError, ArithmeticError) as exc:  # bad input, integration failure
             self.log(f"doStep at t = {current_time:.9g} s, h = {step_size:g} s failed: {exc}",
                      Fmi2Status.error)
-            self.log(traceback.format_exc(), Fmi2Status.error, category="logAll")
+            return False
+        except Exception as exc:  # noqa: BLE001 - a bug: say where
+            self.log(f"doStep at t = {current_time:.9g} s, h = {step_size:g} s failed: {exc!r}\n"
+                     f"{traceback.format_exc()}", Fmi2Status.error)
             return False
 
     def initialize(self) -> None:  # pragma: no cover - overridden

@@ -1,0 +1,158 @@
+"""One FMI 2.0 co-simulation instance on fmpy's ``FMU2Slave``, addressed by variable name.
+
+Knows nothing about arms. It keeps what the FMU logged, turns every non-OK
+status into :class:`FMUError` (naming the instance, the call, the time and the
+log), and never calls an instance again after fmi2Fatal (pythonfmu frees the
+Python object on fatal, so a further call can crash the host).
+"""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+_STATUS = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
+
+
+class FMUError(RuntimeError):
+    """An FMU call that did not return fmi2OK.
+
+    Attributes: ``instance``, ``call``, ``time`` (s), ``status`` (name), ``log`` (list of str).
+    """
+
+    def __init__(self, instance, call, time, status, log):
+        self.instance, self.call, self.time, self.status, self.log = instance, call, time, status, log
+        where = f" at t = {time:.9g} s" if time is not None else ""
+        tail = ("; FMU log: " + " | ".join(log[-5:])) if log else ""
+        super().__init__(f"{instance}: {call}{where} returned {status}{tail}")
+
+
+class FMUInstance:
+    """An instantiated co-simulation FMU.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.fmu`` file.
+    name : str
+        Instance name (used in messages and logs).
+    unzip_dir : str or Path, optional
+        Where to extract; a fresh temporary folder (removed by :meth:`close`) if omitted.
+    """
+
+    def __init__(self, path, name: str = "fmu", unzip_dir=None):
+        self.path = Path(path)
+        self.name = name
+        self.md = read_model_description(str(self.path))
+        self._own_dir = unzip_dir is None
+        self.unzip_dir = extract(str(self.path), unzipdir=None if unzip_dir is None else str(unzip_dir))
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        self.vr = {n: v.valueReference for n, v in self.variables.items()}
+        self.log: list[str] = []
+        self.time: float | None = None
+        self._dead = False
+        self.new_errors: list[str] = []
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
+                               modelIdentifier=self.md.coSimulation.modelIdentifier,
+                               instanceName=name)
+        # fmpy's default logger prints; keep the messages instead (the ctypes
+        # objects are kept on self so they outlive the instance).
+        self._log_cb = fmi2CallbackLoggerTYPE(self._logger)
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = self._log_cb
+        self._callbacks.allocateMemory = defaultCallbacks.allocateMemory
+        self._callbacks.freeMemory = defaultCallbacks.freeMemory
+        self._call("fmi2Instantiate",
+                   lambda: self.slave.instantiate(loggingOn=True, callbacks=self._callbacks),
+                   check_log=False)
+
+    # -------------------------------------------------------------- logging
+    def _logger(self, env, instance, status, category, message):
+        text = message.decode("utf-8", "replace") if message else ""
+        self.log.append(f"[{_STATUS.get(status, status)}] {text}")
+
+    def _call(self, what, fn, check_log=True):
+        if self._dead:
+            raise FMUError(self.name, what, self.time, "refused (instance is dead after fmi2Fatal)", self.log)
+        n_log = len(self.log)
+        try:
+            return fn()
+        except Exception as exc:  # fmpy raises FMICallException, or Exception on instantiate
+            if not isinstance(exc, FMICallException):
+                raise FMUError(self.name, what, self.time, f"failure ({exc})", self.log) from None
+            status = _STATUS.get(exc.status, str(exc.status))
+            if exc.status >= 4:
+                self._dead = True
+            raise FMUError(self.name, what, self.time, status, self.log) from None
+        finally:
+            if check_log:
+                self.new_errors = [m for m in self.log[n_log:] if m.startswith("[error]")]
+
+    # ----------------------------------------------------------- life cycle
+    def initialize(self, start_values: dict | None = None, start_time: float = 0.0,
+                   stop_time: float | None = None) -> None:
+        """setupExperiment, start values, enter and exit initialization mode.
+
+        Raises :class:`FMUError` if any call fails or the FMU logged an error
+        (pythonfmu slaves log refused parameters with status error).
+        """
+        self.time = start_time
+        self._call("fmi2SetupExperiment",
+                   lambda: self.slave.setupExperiment(startTime=start_time, stopTime=stop_time))
+        self._call("fmi2EnterInitializationMode", self.slave.enterInitializationMode)
+        if start_values:
+            self.set(start_values, call="fmi2Set (start values)")
+        self._call("fmi2ExitInitializationMode", self.slave.exitInitializationMode)
+        if self.new_errors:
+            raise FMUError(self.name, "fmi2ExitInitializationMode", start_time, "error (logged)", self.log)
+
+    def set(self, values: dict, call: str = "fmi2SetReal") -> None:
+        """Set variables by name (Real, Integer, Boolean or String)."""
+        groups: dict[str, tuple[list, list]] = {}
+        for name, val in values.items():
+            if name not in self.variables:
+                raise KeyError(f"{self.name}: no variable {name!r}")
+            t = self.variables[name].type
+            groups.setdefault(t, ([], []))
+            groups[t][0].append(self.vr[name])
+            groups[t][1].append(val)
+        for t, (vrs, vals) in groups.items():
+            fn = {"Real": self.slave.setReal, "Integer": self.slave.setInteger,
+                  "Boolean": self.slave.setBoolean, "String": self.slave.setString}[t]
+            if t == "String":
+                vals = [v.decode() if isinstance(v, bytes) else str(v) for v in vals]
+            self._call(call, lambda fn=fn, vrs=vrs, vals=vals: fn(vrs, vals))
+
+    def get(self, names) -> np.ndarray:
+        """Real values of ``names`` (a list), as an array."""
+        vrs = [self.vr[n] for n in names]
+        return np.array(self._call("fmi2GetReal", lambda: self.slave.getReal(vrs)), float)
+
+    def do_step(self, h: float) -> None:
+        """fmi2DoStep from the current time over ``h``; raises :class:`FMUError` unless OK."""
+        t = self.time
+        self._call("fmi2DoStep", lambda: self.slave.doStep(currentCommunicationPoint=t,
+                                                           communicationStepSize=h))
+        self.time = t + h
+
+    def close(self) -> None:
+        """Terminate and free the instance (skipped after fmi2Fatal), remove the extracted files."""
+        if not self._dead and self.slave is not None:
+            try:
+                self.slave.terminate()
+            except FMICallException:
+                pass
+            self.slave.freeInstance()
+        self.slave = None
+        if self._own_dir:
+            shutil.rmtree(self.unzip_dir, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
