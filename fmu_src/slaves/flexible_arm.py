@@ -89,7 +89,7 @@ class FlexibleArmSlave(ModelSlave):
             bad = np.argwhere(~np.isfinite(v(name)))
             if bad.size:
                 idx = ",".join(str(int(k) + 1) for k in bad[0])
-                raise ValueError(f"invalid parameter {name}[{idx}] = {v(name)[tuple(bad[0])]!r}: must be finite")
+                raise ValueError(f"invalid parameter {name}[{idx}] = {float(v(name)[tuple(bad[0])])!r}: must be finite")
         rtol = float(v("tolerance"))
         if not (np.isfinite(rtol) and 0 < rtol < 1):
             raise ValueError(f"invalid parameter tolerance = {rtol!r}: must be in (0, 1)")

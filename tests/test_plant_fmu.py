@@ -1,0 +1,149 @@
+"""The plant through its FMU: energy conservation, energy balance, compliance, bad input."""
+import csv
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from fmpy.validation import validate_fmu
+
+from harness.build import build_plant
+from harness.fmu_instance import FMUError, FMUInstance
+
+LEDGER = ["E_kin", "E_el", "E_fric", "E_grav", "W_in", "W_damp", "W_fric"]
+
+
+def test_energy_conserved_without_damping_friction_or_input(plant_2x4):
+    start = {f"phi0[{i},{j}]": 0.04 * (-1) ** j for i in (1, 2) for j in range(1, 5)}
+    start.update({"c[1]": 0.0, "c[2]": 0.0, "k_f[1]": 0.0, "k_f[2]": 0.0,
+                  "dtheta0[1]": 0.5, "tolerance": 1e-10, "integrator": "DOP853"})
+    with FMUInstance(plant_2x4, "conservative") as fmu:
+        fmu.initialize(start)
+        e0 = fmu.get(LEDGER)
+        E0 = e0[:4].sum()
+        worst = 0.0
+        for _ in range(1000):
+            fmu.do_step(1e-3)
+            e = fmu.get(LEDGER)
+            worst = max(worst, abs(e[:4].sum() - E0) / E0)
+        assert fmu.get(["E_el"])[0] != e0[1]  # it vibrated
+    assert worst <= 1e-7, worst
+
+
+def test_energy_balance_with_damping_friction_and_random_inputs(plant_2x4):
+    rng = np.random.default_rng(11)
+    with FMUInstance(plant_2x4, "ledger") as fmu:
+        fmu.initialize({"phi0[1,1]": 0.02, "tolerance": 1e-9, "gravity": 9.81})
+        e0 = fmu.get(LEDGER)
+        E0 = e0[:4].sum()
+        h, worst, throughput = 1e-3, 0.0, 0.0
+        for k in range(2000):
+            if k % 50 == 0:  # piecewise-constant inputs, new values every 0.05 s
+                u = {"tau[1]": rng.normal(0, 0.6), "tau[2]": rng.normal(0, 0.3),
+                     "F_tip_x": rng.normal(0, 0.5), "F_tip_y": rng.normal(0, 0.5)}
+                u.update({f"M[{i},{j}]": rng.normal(0, 0.05) for i in (1, 2) for j in range(1, 5)})
+                fmu.set(u)
+            fmu.do_step(h)
+            e = fmu.get(LEDGER)
+            residual = e[:4].sum() - E0 - (e[4] - e[5] - e[6])
+            worst = max(worst, abs(residual))
+        throughput = abs(e[4]) + e[5] + e[6]
+        assert e[5] > 0 and e[6] > 0  # damping and friction did work
+    assert worst <= 1e-6 * throughput, (worst, throughput)
+
+
+@pytest.mark.parametrize("topology", [(2, 4, "paper"), (1, 16, "paper"), (2, 8, "second-order")])
+def test_fmpy_validate_reports_no_problem(fmu_dir, topology):
+    path = build_plant(*topology, out_dir=fmu_dir)
+    assert path.name == {(2, 4, "paper"): "FlexibleArm_2x4.fmu", (1, 16, "paper"): "FlexibleArm_1x16.fmu",
+                         (2, 8, "second-order"): "FlexibleArm_2x8_second_order.fmu"}[topology]
+    assert validate_fmu(str(path)) == []
+
+
+def test_fmpy_simulate_standalone(plant_2x4, tmp_path):
+    out = tmp_path / "free.csv"
+    cmd = [sys.executable, "-m", "fmpy.cli", "simulate", str(plant_2x4), "--start-values",
+           "phi0[1,1]", "0.05", "--stop-time", "0.05", "--output-file", str(out)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    # fmpy.util.read_csv splits the header at every comma, so it cannot read
+    # names like "phi[1,1]"; the csv module honours the quotes.
+    with open(out, newline="") as fh:
+        rows = list(csv.reader(fh))
+    header, data = rows[0], np.array(rows[1:], float)
+    assert data[-1, header.index("time")] == pytest.approx(0.05)
+    theta = data[:, header.index("theta[1]")]
+    assert np.all(np.isfinite(data)) and abs(theta[-1]) > 0
+
+
+@pytest.mark.parametrize("name,value,expect", [
+    ("EI[2]", -1.0, "EI[2] = -1.0"),
+    ("L[1]", 0.0, "L[1] = 0.0"),
+    ("m_link[2]", float("nan"), "m_link[2] = nan"),
+    ("m_hub[1]", -0.5, "m_hub[1] = -0.5"),
+    ("J_hub[2]", 0.0, "J_hub[2] = 0.0"),  # rotor 2 would have no inertia
+    ("J_payload", -1e-3, "J_payload = -0.001"),
+    ("c[1]", -0.1, "c[1] = -0.1"),
+    ("k_f[2]", float("inf"), "k_f[2] = inf"),
+    ("tau_C[1]", 0.5, "tau_C[1] = 0.5"),  # above tau_S
+    ("phi0[2,3]", float("nan"), "phi0[2,3] = nan"),
+    ("tolerance", 0.0, "tolerance = 0.0"),
+])
+def test_invalid_parameter_is_refused_naming_it(plant_2x4, name, value, expect):
+    with FMUInstance(plant_2x4, "bad") as fmu:
+        with pytest.raises(FMUError) as err:
+            fmu.initialize({name: value})
+        assert err.value.call == "fmi2ExitInitializationMode"
+        assert any(expect in m and m.startswith("[error]") for m in fmu.log), fmu.log
+        with pytest.raises(FMUError) as err:
+            fmu.do_step(1e-3)
+        assert err.value.status == "discard"
+        assert np.all(np.isfinite(fmu.get(["theta[1]", "x_tip[2]", "E_kin"])))
+
+
+def test_invalid_integrator_string_is_refused(plant_2x4):
+    with FMUInstance(plant_2x4, "bad") as fmu:
+        with pytest.raises(FMUError):
+            fmu.initialize({"integrator": "Euler"})
+        assert any("integrator = 'Euler'" in m for m in fmu.log)
+
+
+@pytest.mark.parametrize("name", ["tau[2]", "M[1,3]", "F_tip_y"])
+def test_nonfinite_input_discards_the_step_and_keeps_the_state(plant_2x4, name):
+    with FMUInstance(plant_2x4, "nan") as fmu:
+        fmu.initialize({"phi0[1,1]": 0.03})
+        fmu.do_step(1e-3)
+        before = fmu.get(["theta[1]", "phi[1,1]", "E_kin"])
+        fmu.set({name: float("nan")})
+        with pytest.raises(FMUError) as err:
+            fmu.do_step(1e-3)
+        assert err.value.status == "discard" and name in " ".join(fmu.log)
+        after = fmu.get(["theta[1]", "phi[1,1]", "E_kin"])
+        assert np.array_equal(before, after) and np.all(np.isfinite(after))
+        fmu.set({name: 0.0})
+        assert fmu.time == pytest.approx(1e-3)  # the discarded step did not advance
+        fmu.do_step(1e-3)  # and the instance still works
+        assert np.all(np.isfinite(fmu.get(["theta[1]"])))
+
+
+def test_bad_calls_never_crash_the_host(plant_2x4):
+    """Many instances, bad parameters, bad inputs, in one fresh process: it must exit cleanly."""
+    script = textwrap.dedent(f"""
+        from harness.fmu_instance import FMUInstance, FMUError
+        for k in range(6):
+            with FMUInstance({str(plant_2x4)!r}, f"i{{k}}") as f:
+                try:
+                    f.initialize({{"EI[1]": -1.0}} if k % 2 else {{}})
+                    f.set({{"tau[1]": float("nan")}})
+                    f.do_step(1e-3)
+                except FMUError:
+                    pass
+                try:
+                    f.do_step(1e-3)
+                except FMUError:
+                    pass
+        print("done")
+    """)
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0 and "done" in res.stdout, (res.returncode, res.stderr[-2000:])
