@@ -10,6 +10,7 @@ from fmpy.validation import validate_fmu
 
 from harness.build import build_plant
 from harness.fmu_instance import FMUError, FMUInstance
+from harness.plant_run import piecewise_random_inputs, run_plant
 
 LEDGER = ["E_kin", "E_el", "E_fric", "E_grav", "W_in", "W_damp", "W_fric"]
 
@@ -18,39 +19,22 @@ def test_energy_conserved_without_damping_friction_or_input(plant_2x4):
     start = {f"phi0[{i},{j}]": 0.04 * (-1) ** j for i in (1, 2) for j in range(1, 5)}
     start.update({"c[1]": 0.0, "c[2]": 0.0, "k_f[1]": 0.0, "k_f[2]": 0.0,
                   "dtheta0[1]": 0.5, "tolerance": 1e-10, "integrator": "DOP853"})
-    with FMUInstance(plant_2x4, "conservative") as fmu:
-        fmu.initialize(start)
-        e0 = fmu.get(LEDGER)
-        E0 = e0[:4].sum()
-        worst = 0.0
-        for _ in range(1000):
-            fmu.do_step(1e-3)
-            e = fmu.get(LEDGER)
-            worst = max(worst, abs(e[:4].sum() - E0) / E0)
-        assert fmu.get(["E_el"])[0] != e0[1]  # it vibrated
-    assert worst <= 1e-7, worst
+    r = run_plant(plant_2x4, start, stop_time=1.0, step=1e-3)
+    assert np.ptp(r["E_el"]) > 0.01 * r["E_el"][0]  # it vibrated
+    assert np.all(r["W_damp"] == 0) and np.all(r["W_fric"] == 0) and np.all(r["W_in"] == 0)
+    E = sum(r[k] for k in LEDGER[:4])
+    drift = np.max(np.abs(E - E[0])) / E[0]
+    assert drift <= 1e-7, drift
 
 
 def test_energy_balance_with_damping_friction_and_random_inputs(plant_2x4):
-    rng = np.random.default_rng(11)
-    with FMUInstance(plant_2x4, "ledger") as fmu:
-        fmu.initialize({"phi0[1,1]": 0.02, "tolerance": 1e-9, "gravity": 9.81})
-        e0 = fmu.get(LEDGER)
-        E0 = e0[:4].sum()
-        h, worst, throughput = 1e-3, 0.0, 0.0
-        for k in range(2000):
-            if k % 50 == 0:  # piecewise-constant inputs, new values every 0.05 s
-                u = {"tau[1]": rng.normal(0, 0.6), "tau[2]": rng.normal(0, 0.3),
-                     "F_tip_x": rng.normal(0, 0.5), "F_tip_y": rng.normal(0, 0.5)}
-                u.update({f"M[{i},{j}]": rng.normal(0, 0.05) for i in (1, 2) for j in range(1, 5)})
-                fmu.set(u)
-            fmu.do_step(h)
-            e = fmu.get(LEDGER)
-            residual = e[:4].sum() - E0 - (e[4] - e[5] - e[6])
-            worst = max(worst, abs(residual))
-        throughput = abs(e[4]) + e[5] + e[6]
-        assert e[5] > 0 and e[6] > 0  # damping and friction did work
-    assert worst <= 1e-6 * throughput, (worst, throughput)
+    r = run_plant(plant_2x4, {"phi0[1,1]": 0.02, "tolerance": 1e-9, "gravity": 9.81},
+                  stop_time=2.0, step=1e-3, inputs=piecewise_random_inputs(2, 4, hold=0.05, seed=11))
+    assert r["W_damp"][-1] > 0 and r["W_fric"][-1] > 0 and np.ptp(r["W_in"]) > 0
+    E = sum(r[k] for k in LEDGER[:4])
+    residual = E - E[0] - (r["W_in"] - r["W_damp"] - r["W_fric"])
+    throughput = np.max(np.abs(r["W_in"])) + r["W_damp"][-1] + r["W_fric"][-1]
+    assert np.max(np.abs(residual)) <= 1e-6 * throughput, (np.max(np.abs(residual)), throughput)
 
 
 @pytest.mark.parametrize("topology", [(2, 4, "paper"), (1, 16, "paper"), (2, 8, "second-order")])
