@@ -61,16 +61,26 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         print(f"{'N/link':>7} {'n_q':>5} {'rhs [ms]':>10} {'x N=4':>7} {'wall/sim s':>11} {'x N=4':>8} {'sim [s]':>8}",
               flush=True)
+        over_budget = False
         for N in Ns:
             c = rhs_cost(N)
+            if over_budget:
+                # One communication step alone can outlast the budget here (seen: 231 s for
+                # one 1e-3 s step at N = 128), so the FMU run is skipped, not guessed.
+                rows.append((N, c, float("nan"), 0.0))
+                print(f"{N:7d} {2 + 2 * N:5d} {c * 1e3:10.3f} {c / rows[0][1]:7.1f} {'skipped':>11} "
+                      f"{'':>8} {'':>8}", flush=True)
+                continue
             w, reached = free_vibration(N, tmp, args.budget)
+            over_budget = reached < 1.0 - 1e-9
             rows.append((N, c, w, reached))
-            mark = "*" if reached < 1.0 - 1e-9 else " "
+            mark = "*" if over_budget else " "
             print(f"{N:7d} {2 + 2 * N:5d} {c * 1e3:10.3f} {c / rows[0][1]:7.1f} {w:10.2f}{mark} "
                   f"{w / rows[0][2]:8.1f} {reached:8.3f}", flush=True)
-    N = np.array([r[0] for r in rows], float)
     for label, col in (("rhs", 1), ("free vibration", 2)):
-        y = np.array([r[col] for r in rows])
+        ok = [r for r in rows if np.isfinite(r[col])]
+        N = np.array([r[0] for r in ok], float)
+        y = np.array([r[col] for r in ok])
         k = np.polyfit(np.log(N), np.log(y), 1)[0]
         k_tail = np.polyfit(np.log(N[-3:]), np.log(y[-3:]), 1)[0] if len(N) >= 3 else float("nan")
         print(f"fitted growth exponent, {label}: N^{k:.2f} overall, N^{k_tail:.2f} over the last three")
