@@ -105,7 +105,7 @@ class ArmModel:
     # ------------------------------------------------------------ coordinates
     def _build_coordinate_map(self):
         p = self.params
-        n, N, B = self.n_links, self.n_segments, self.n_bars
+        n, N = self.n_links, self.n_segments
         nz = self.n_q
         T = np.zeros((nz, self.n_q))
         W = np.zeros((n, nz))  # psi_i = W[i] @ z

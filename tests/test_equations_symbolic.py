@@ -76,7 +76,6 @@ def symbolic_arm(discretization):
                    for j in range(nq) for k in range(nq))
     Qel = -sp.Matrix([U]).jacobian(qv).T
     Qg = -sp.Matrix([V]).jacobian(qv).T
-    syms = (q, qd, L, mlink, mhub, Jhub, b, mp, Jp, g)
     flat = list(q) + list(qd) + list(L) + list(mlink) + list(mhub) + list(Jhub) + list(b) + [mp, Jp, g]
     return {k: sp.lambdify(flat, expr, "numpy") for k, expr in
             (("M", M), ("h", h), ("Qel", Qel), ("Qg", Qg), ("K", K))}

@@ -26,7 +26,7 @@ from xml.etree.ElementTree import Element, SubElement
 
 import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
-from pythonfmu.enums import Fmi2Initial, Fmi2Status
+from pythonfmu.enums import Fmi2Status
 
 #: SI units used by the slaves, as exponents of the FMI base units.
 UNITS = {
