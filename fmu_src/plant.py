@@ -183,9 +183,9 @@ class PlantSimulator:
         self.t = self.t + h
 
     # ----------------------------------------------------------------- ledger
-    def stored_energy(self) -> float:
-        """``E_kin + E_el + E_fric + E_grav`` (J) at the current state."""
-        led = self.energy_ledger()
+    def stored_energy(self, ledger: dict | None = None) -> float:
+        """``E_kin + E_el + E_fric + E_grav`` (J) at the current state (or of a given ledger)."""
+        led = self.energy_ledger() if ledger is None else ledger
         return led["E_kin"] + led["E_el"] + led["E_fric"] + led["E_grav"]
 
     def energy_ledger(self) -> dict:
@@ -206,7 +206,7 @@ class PlantSimulator:
     def ledger_residual(self) -> float:
         """``E(t) - E(0) - (W_in - W_damp - W_fric)`` (J); zero up to the tolerance."""
         led = self.energy_ledger()
-        return self.stored_energy() - self.E0 - (led["W_in"] - led["W_damp"] - led["W_fric"])
+        return self.stored_energy(led) - self.E0 - (led["W_in"] - led["W_damp"] - led["W_fric"])
 
     # ---------------------------------------------------------------- outputs
     def outputs(self) -> dict:
