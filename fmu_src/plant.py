@@ -15,22 +15,29 @@ their own ledger is ``U_if(t) - U_if(0) = W_if_ref - W_if_damp - W_if_arm``
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from . import compiled as _compiled
 from .friction import friction_energy, friction_terms
 from .model import ArmModel
 from .parameters import ArmParameters
 
-#: Integration methods offered. ``DOPRI5`` is the project's own explicit
-#: Dormand-Prince 5(4) that carries its step size (and its state) from one
-#: communication step to the next: no restart cost, so it is the method for the
-#: small steps of a co-simulation. The others are scipy.integrate.solve_ivp
-#: methods, restarted at every step: LSODA switches between non-stiff Adams and
-#: stiff BDF by itself; Radau and BDF are implicit (large steps, stiff chains).
-METHODS = ("DOPRI5", "LSODA", "Radau", "BDF", "DOP853", "RK45")
+#: Integration methods offered. ``DOPRI5`` and ``RADAU5`` are the project's own,
+#: compiled (:mod:`fmu_src.compiled`), and carry their step size (RADAU5 also its
+#: Jacobian) from one communication step to the next: no restart cost.
+#: ``DOPRI5``, explicit Dormand-Prince 5(4), is for small communication steps;
+#: its step is bounded by stability (the sliding joints' friction states, rate
+#: up to ``k_f |dtheta| / tau_C``, about 2e4 1/s in the paper's scenarios).
+#: ``RADAU5``, implicit Radau IIA of order 5, L-stable, takes steps set by
+#: accuracy alone: the method for large communication steps (it needs numba).
+#: The others are scipy.integrate.solve_ivp methods, restarted at every step:
+#: LSODA switches between non-stiff Adams and stiff BDF by itself; Radau and BDF
+#: are implicit.
+METHODS = ("DOPRI5", "RADAU5", "LSODA", "Radau", "BDF", "DOP853", "RK45")
 
 # Dormand-Prince 5(4) tableau (Hairer, Norsett, Wanner, Solving ODEs I, table 5.2).
 _DP_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
@@ -63,6 +70,13 @@ class InterfaceSprings:
     moves with constant acceleration about it: ``a(t) = a0 + v0 (t - t0) +
     acc (t - t0)^2 / 2``. Shapes: ``K``, ``C`` (n_links,); ``a0``, ``v0``, ``acc``
     (n_links, 2), global frame, SI.
+
+    ``offset`` (n_links, 2) m, fading linearly to zero over ``[t_offset, t_offset +
+    h_offset]``, is added to that path. The plant sets it (see
+    :meth:`PlantSimulator.advance`) so that the anchor starts each step where the
+    previous step left it: a path re-sampled every step would jump by the sampling
+    error (``O(h^3)``), and each jump would change the springs' energy by work that
+    nobody did.
     """
 
     K: np.ndarray
@@ -71,11 +85,41 @@ class InterfaceSprings:
     a0: np.ndarray
     v0: np.ndarray
     acc: np.ndarray
+    offset: np.ndarray | None = None
+    t_offset: float = 0.0
+    h_offset: float = 0.0
+
+    def _sampled_path(self, t):
+        d = t - self.t0
+        return self.a0 + self.v0 * d + 0.5 * self.acc * d * d, self.v0 + self.acc * d
 
     def anchor(self, t):
         """Anchor positions (m) and velocities (m/s) at ``t`` (s), each (n_links, 2)."""
-        d = t - self.t0
-        return self.a0 + self.v0 * d + 0.5 * self.acc * d * d, self.v0 + self.acc * d
+        a, da = self._sampled_path(t)
+        if self.offset is not None and self.h_offset > 0.0:
+            s = (t - self.t_offset) / self.h_offset
+            a = a + self.offset * (1.0 - s)
+            da = da - self.offset / self.h_offset
+        return a, da
+
+    def continued_from(self, previous: "InterfaceSprings", t: float, h: float) -> "InterfaceSprings":
+        """These springs over the step ``[t, t + h]`` (s), with the anchor path starting
+        where ``previous``'s is at ``t`` (the offset fades out by ``t + h``)."""
+        offset = previous.anchor(t)[0] - self._sampled_path(t)[0]
+        return replace(self, offset=offset, t_offset=float(t), h_offset=float(h))
+
+    def to_dict(self) -> dict:
+        """Plain lists and floats (JSON-ready, exact), for an FMU state."""
+        d = {k: np.asarray(getattr(self, k), float).tolist() for k in ("K", "C", "a0", "v0", "acc")}
+        d.update(t0=float(self.t0), t_offset=float(self.t_offset), h_offset=float(self.h_offset),
+                 offset=None if self.offset is None else np.asarray(self.offset, float).tolist())
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "InterfaceSprings":
+        arr = lambda k: None if d[k] is None else np.array(d[k], float)  # noqa: E731
+        return cls(arr("K"), arr("C"), d["t0"], arr("a0"), arr("v0"), arr("acc"), arr("offset"),
+                   d["t_offset"], d["h_offset"])
 
     def active(self) -> bool:
         return bool(np.any(self.K != 0.0) or np.any(self.C != 0.0))
@@ -106,6 +150,15 @@ class PlantInputs:
 
     def check_finite(self) -> None:
         """Raise ``ValueError`` naming the first NaN/inf input (contract spelling)."""
+        itf = self.interface
+        # The common case in one sum: finite (a sum of finite values that overflows falls
+        # through to the checks below, which then pass).
+        total = float(np.sum(self.tau)) + float(np.sum(self.M)) + float(self.F_tip[0]) + float(self.F_tip[1])
+        if itf is not None:
+            total += (float(np.sum(itf.K)) + float(np.sum(itf.C)) + float(np.sum(itf.a0)) + float(np.sum(itf.v0))
+                      + float(np.sum(itf.acc)) + float(itf.t0))
+        if math.isfinite(total) and (itf is None or (np.min(itf.K) >= 0.0 and np.min(itf.C) >= 0.0)):
+            return
         for name, arr in (("tau", self.tau), ("M", self.M)):
             a = np.asarray(arr, float)
             if np.isfinite(a).all():  # the common case, cheap
@@ -132,6 +185,10 @@ class PlantSimulator:
         Relative and absolute tolerances of the step integrator.
     method : str
         One of :data:`METHODS`.
+    compiled : bool, optional
+        ``DOPRI5`` only: integrate with the numba kernels of :mod:`fmu_src.compiled`
+        (default: whenever they are available) or with the numpy twin (``False``).
+        Both give the same result to round-off.
 
     Attributes
     ----------
@@ -142,7 +199,7 @@ class PlantSimulator:
     """
 
     def __init__(self, params: ArmParameters, rtol: float = 1e-8, atol: float = 1e-10,
-                 method: str = "LSODA"):
+                 method: str = "LSODA", compiled: bool | None = None):
         if method not in METHODS:
             raise ValueError(f"invalid parameter method = {method!r}: must be one of {', '.join(METHODS)}")
         for name, v in (("rtol", rtol), ("atol", atol)):
@@ -160,6 +217,21 @@ class PlantSimulator:
         self._i_w = 2 * nq + n
         self.inputs = PlantInputs.zeros(n, params.n_segments)
         self._first_step = None
+        self.compiled = _compiled.AVAILABLE if compiled is None else bool(compiled)
+        if self.compiled and not _compiled.AVAILABLE:
+            raise ValueError("invalid parameter compiled = True: numba is not available")
+        if method == "RADAU5" and not self.compiled:
+            raise ValueError("invalid parameter method = 'RADAU5': it is compiled with numba, which is "
+                             "not available (or FLEXARM_COMPILED=0); use DOPRI5 or Radau")
+        self._md = _compiled.model_data(self.model, params) if self.compiled else None
+        ny = 2 * nq + n + 5
+        self._jacobian = np.zeros((ny, ny))       # RADAU5's carried Jacobian ...
+        self._jacobian_state = np.zeros(1, np.int64)  # ... valid when [0] == 1
+        #: Work counters of the compiled integrators, :data:`fmu_src.compiled.STATS` (int64).
+        self.stats = np.zeros(len(_compiled.STATS), np.int64)
+        self._u_data = self._u_data_of = None
+        #: The interface springs (with their anchor path) of the last step, or None.
+        self.anchor_path: InterfaceSprings | None = None
         self.reset()
 
     # ----------------------------------------------------------------- state
@@ -178,8 +250,11 @@ class PlantSimulator:
             raise ValueError("initial state is not finite")
         self.t = float(t0)
         self.y = y
+        self.anchor_path = None
         self.E0 = self.stored_energy()
         self._first_step = None
+        if hasattr(self, "_jacobian_state"):
+            self._jacobian_state[0] = 0
 
     @property
     def q(self):
@@ -220,8 +295,10 @@ class PlantSimulator:
         out[self._i_w + 2] = P_fric
         return out
 
-    def _dopri5(self, h: float, u: PlantInputs) -> np.ndarray:
-        """Integrate over ``h`` with the carried step size; return the new state."""
+    def _dopri5(self, h: float, u: PlantInputs):
+        """Integrate over ``h`` with the carried step size; return the new state and step proposal.
+
+        The numpy twin of :func:`fmu_src.compiled.dopri5_advance` (same control)."""
         t, t_end, y = self.t, self.t + h, self.y
         dt = min(self._first_step or h, h)
         k = np.empty((7, y.size))
@@ -229,29 +306,29 @@ class PlantSimulator:
         n_reject = 0
         while t < t_end:
             last = t + dt >= t_end - 1e-12 * max(1.0, abs(t_end))
-            if last:
-                dt = t_end - t
+            step = t_end - t if last else dt
             for s in range(1, 7):
-                k[s] = self.rhs(t + _DP_C[s] * dt, y + dt * (_DP_A[s] @ k[:s]), u)
-            y_new = y + dt * (_DP_B @ k)
+                k[s] = self.rhs(t + _DP_C[s] * step, y + step * (_DP_A[s] @ k[:s]), u)
+            y_new = y + step * (_DP_B @ k)
             scale = self.atol + self.rtol * np.maximum(np.abs(y), np.abs(y_new))
             with np.errstate(over="ignore", invalid="ignore"):  # an overflow is a rejected step
-                err = np.sqrt(np.mean((dt * (_DP_E @ k) / scale) ** 2))
+                err = np.sqrt(np.mean((step * (_DP_E @ k) / scale) ** 2))
             if not np.isfinite(err):
                 err = np.inf
             if err <= 1.0:
-                t = t_end if last else t + dt
+                t = t_end if last else t + step
                 y = y_new
                 k[0] = k[6]  # first-same-as-last within the step
                 factor = 5.0 if err == 0.0 else min(5.0, max(0.2, 0.9 * err ** -0.2))
-                if not last or factor < 1.0 or dt >= (self._first_step or 0.0):
-                    self._first_step = dt * factor
+                # a last step shortened to land on t_end says little about the step size
+                if not last or factor < 1.0 or step >= dt:
+                    dt = step * factor
             else:
                 n_reject += 1
-                if n_reject > 100 or dt < 1e-14 * max(1.0, abs(t)):
+                if n_reject > 100 or step < 1e-14 * max(1.0, abs(t)):
                     raise IntegrationError(f"DOPRI5 step size underflow at t = {t:.9g} s")
-                dt *= max(0.1, 0.9 * err ** -0.2) if np.isfinite(err) else 0.1
-        return y
+                dt = step * (max(0.1, 0.9 * err ** -0.2) if np.isfinite(err) else 0.1)
+        return y, dt
 
     def advance(self, h: float, inputs: PlantInputs | None = None) -> None:
         """Advance by ``h`` seconds with ``inputs`` held.
@@ -266,20 +343,48 @@ class PlantSimulator:
         """
         if not (np.isfinite(h) and h > 0):
             raise ValueError(f"step size h = {h!r} must be > 0 and finite")
+        previous = self.anchor_path
+        if previous is None and self.inputs.interface is not None and self.inputs.interface.active():
+            previous = self.inputs.interface  # first step: from where the held inputs put the anchors
         if inputs is not None:
             inputs.check_finite()
             self.inputs = inputs
         u = self.inputs
+        itf = u.interface if u.interface is not None and u.interface.active() else None
+        if itf is not None and previous is not None:
+            u = replace(u, interface=itf.continued_from(previous, self.t, h))
+        self._integrate(h, u)
+        self.anchor_path = u.interface if itf is not None else None
+
+    def _integrate(self, h: float, u: PlantInputs) -> None:
+        if self.method in ("DOPRI5", "RADAU5") and self.compiled:
+            if u is not self._u_data_of:
+                self._u_data = _compiled.input_data(u, self.params.n_links)
+                self._u_data_of = u
+            if self.method == "DOPRI5":
+                status, y_new, dt, t_stop = _compiled.dopri5_advance(
+                    self.t, float(h), self.y, self._first_step or 0.0, self.rtol, self.atol, self._md, self._u_data,
+                    self.stats)
+            else:
+                status, y_new, dt, t_stop = _compiled.radau5_advance(
+                    self.t, float(h), self.y, self._first_step or 0.0, self.rtol, self.atol, self._md, self._u_data,
+                    self._jacobian, self._jacobian_state, self.stats)
+            if status != _compiled.OK:
+                why = {_compiled.STEP_UNDERFLOW: f"{self.method} step size underflow at t = {t_stop:.9g} s",
+                       _compiled.NOT_POSITIVE_DEFINITE: f"mass matrix not positive definite at t = {t_stop:.9g} s",
+                       _compiled.NOT_FINITE: "non-finite state"}[status]
+                raise IntegrationError(f"integration from t = {self.t:.9g} s over h = {h:g} s failed: {why}")
+            self.y, self.t, self._first_step = y_new, self.t + h, dt
+            return
         if self.method == "DOPRI5":
             try:
-                y_new = self._dopri5(h, u)
+                y_new, dt = self._dopri5(h, u)
             except (np.linalg.LinAlgError, FloatingPointError) as exc:
                 raise IntegrationError(f"integration from t = {self.t:.9g} s over h = {h:g} s failed: {exc}") from exc
             if not np.all(np.isfinite(y_new)):
                 raise IntegrationError(f"integration from t = {self.t:.9g} s over h = {h:g} s failed: "
                                        "non-finite state")
-            self.y = y_new
-            self.t = self.t + h
+            self.y, self.t, self._first_step = y_new, self.t + h, dt
             return
         first = self._first_step if self._first_step is not None and self._first_step < h else None
         try:
@@ -322,8 +427,10 @@ class PlantSimulator:
         }
 
     def interface_energy(self) -> float:
-        """Energy in the interface springs (J) at the current state and time."""
-        itf = self.inputs.interface
+        """Energy in the interface springs (J) at the current state and time: with the
+        anchors where the last step left them (where the next one starts), or, before
+        the first step, where the inputs put them."""
+        itf = self.anchor_path if self.anchor_path is not None else self.inputs.interface
         if itf is None or not itf.active():
             return 0.0
         pos, _ = self.model.tip_states(self.q, self.dq)

@@ -131,3 +131,24 @@ def test_bad_calls_never_crash_the_host(plant_2x4):
     """)
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0 and "done" in res.stdout, (res.returncode, res.stderr[-2000:])
+
+
+def test_batched_get_and_set_real_equal_one_variable_at_a_time(plant_2x4):
+    """getReal/setReal of many variables in one call (one gather from the slave's buffer)
+    give what the same calls one variable at a time give, parameters, inputs and outputs
+    mixed, duplicates and order included; a setReal while initializing is seen by the
+    outputs read next."""
+    with FMUInstance(plant_2x4, "batch") as fmu:
+        fmu.enter_initialization({"phi0[1,2]": 0.02})
+        assert fmu.get(["phi[1,2]"])[0] == pytest.approx(0.02)
+        fmu.set({"phi0[1,2]": 0.03, "theta0[2]": 0.4})
+        assert fmu.get(["phi[1,2]", "theta[2]"]) == pytest.approx([0.03, 0.4])
+        fmu.exit_initialization()
+        fmu.set({"tau[1]": 0.5, "M[2,3]": -0.1, "tau[2]": 0.2})
+        fmu.do_step(1e-3)
+        names = ["E_kin", "tau[2]", "theta[1]", "EI[2]", "phi[2,3]", "x_tip[2]", "theta[1]", "W_in", "M[2,3]"]
+        batched = fmu.get(names)
+        single = np.array([fmu.get([n])[0] for n in names])
+        np.testing.assert_array_equal(batched, single)
+        assert batched[1] == 0.2 and batched[3] == pytest.approx(6.6667) and batched[8] == -0.1
+        assert batched[0] > 0 and batched[7] > 0

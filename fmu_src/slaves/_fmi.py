@@ -107,6 +107,11 @@ class ModelSlave(Fmi2Slave):
         # consistent with what it set.
         self._initializing = True
         self._dirty = False
+        # Fast getReal/setReal: every declared Real lives in one buffer (see _consolidate),
+        # so a call is one numpy gather or scatter instead of a Python getter per variable.
+        self._slots: dict = {}  # value reference -> (array name, flat index, is output)
+        self._buffer = None
+        self._plans: dict = {}
 
     # ---------------------------------------------------------- declaration
     def declare(self, name: str, causality: str, start, unit: str = "1", description: str = "",
@@ -122,13 +127,16 @@ class ModelSlave(Fmi2Slave):
                 "output": Fmi2Causality.output}[causality]
         var = {"parameter": Fmi2Variability.fixed, "input": Fmi2Variability.continuous,
                "output": Fmi2Variability.continuous}[causality]
-        for fmi_name, idx in index_names(name, shape):
+        for flat, (fmi_name, idx) in enumerate(index_names(name, shape)):
             desc = description if not idx else f"{description}, {fmi_name}"
             getter = self._output_getter(name, idx) if causality == "output" else self._getter(name, idx)
             v = Real(fmi_name, causality=caus, variability=var, description=desc,
                      getter=getter, setter=self._setter(name, idx))
             self.register_variable(v)
+            self._slots[v.value_reference] = (name, flat, causality == "output")
             self._units[fmi_name] = unit
+        self._buffer = None
+        self._plans.clear()
         return arr
 
     def declare_string(self, name: str, start: str, description: str = "") -> None:
@@ -148,6 +156,70 @@ class ModelSlave(Fmi2Slave):
                                        variability=Fmi2Variability.fixed, description=description,
                                        getter=lambda: getattr(self, name),
                                        setter=self._attribute_setter(name, int)))
+
+    # ------------------------------------------------------ fast exchange
+    def _consolidate(self) -> None:
+        """Move every declared array into one buffer; the arrays become views of it
+        (every use goes through ``self._arrays``, so nothing keeps the old ones)."""
+        sizes = {name: a.size for name, a in self._arrays.items()}
+        buf = np.empty(sum(sizes.values()))
+        offset, start = 0, {}
+        for name, a in self._arrays.items():
+            start[name] = offset
+            buf[offset:offset + a.size] = a.ravel()
+            self._arrays[name] = buf[offset:offset + a.size].reshape(a.shape)
+            offset += a.size
+        self._buffer, self._start = buf, start
+        self._plans.clear()
+
+    def _plan(self, vrs):
+        """``(buffer indices, output groups or None)`` of a list of value references, or
+        None if one of them is not a declared Real (pythonfmu's own loop handles that)."""
+        key = tuple(vrs)
+        plan = self._plans.get(key)
+        if plan is None:
+            if self._buffer is None:
+                self._consolidate()
+            if not all(vr in self._slots for vr in key):
+                return None
+            idx = np.array([self._start[self._slots[vr][0]] + self._slots[vr][1] for vr in key], dtype=np.intp)
+            outputs = [self._slots[vr][0] for vr in key if self._slots[vr][2]]
+            groups = frozenset(self.output_group.get(name) for name in outputs) if outputs else None
+            plan = self._plans[key] = (idx, groups)
+        return plan
+
+    def get_real(self, vrs):
+        plan = self._plan(vrs)
+        if plan is None:
+            return super().get_real(vrs)
+        idx, groups = plan
+        if groups is not None:  # what _output_getter does, once per call
+            if self._dirty:
+                self._dirty = False
+                try:
+                    self.initialize()
+                except Exception:  # noqa: BLE001 - reported when initialization ends
+                    pass
+            if self._stale:
+                for group in groups & self._stale:
+                    self._stale.discard(group)
+                    try:
+                        self.refresh_outputs(group)
+                    except Exception as exc:  # noqa: BLE001 - must not raise into pythonfmu
+                        self.log(f"computing the outputs failed: {exc!r}", Fmi2Status.error)
+        return self._buffer[idx].tolist()
+
+    def set_real(self, vrs, values):
+        plan = self._plan(vrs)
+        if plan is None:
+            return super().set_real(vrs, values)
+        try:
+            self._buffer[plan[0]] = values
+        except (TypeError, ValueError):  # as the per-variable setters: store, refuse later
+            for vr, value in zip(vrs, values):
+                self.vars[vr].setter(value)
+        if self._initializing:
+            self._dirty = True
 
     def _attribute_setter(self, name, kind):
         def set_value(v):

@@ -80,7 +80,7 @@ class FlexibleArmSlave(ModelSlave):
         self.declare("tolerance", "parameter", 1e-8, "1",
                      "relative tolerance of the step integrator (absolute = tolerance/100)")
         self.declare_string("integrator", "LSODA",
-                            f"step integrator, one of {', '.join(METHODS)} (scipy.integrate)")
+                            f"step integrator, one of {', '.join(METHODS)} (see fmu_src.plant.METHODS)")
         self.declare("tau", "input", 0.0, "N.m", "joint torque, works on theta_i", link)
         self.declare("M", "input", 0.0, "N.m", "lumped moment, works on phi_ij", spring)
         self.declare("F_tip_x", "input", 0.0, "N", "dead tip force on the last link, X0 component")
@@ -149,13 +149,21 @@ class FlexibleArmSlave(ModelSlave):
         p = self.plant
         if p is None:
             return None
-        return {"t": p.t, "y": p.y.tolist(), "E0": p.E0, "first_step": p._first_step}
+        return {"t": p.t, "y": p.y.tolist(), "E0": p.E0, "first_step": p._first_step,
+                "anchor_path": None if p.anchor_path is None else p.anchor_path.to_dict(),
+                "jacobian": p._jacobian.tolist() if p._jacobian_state[0] == 1 else None}
 
     def restore_model_state(self, state) -> None:
         if state is None or self.plant is None:
             return
         p = self.plant
         p.t, p.y, p.E0, p._first_step = state["t"], np.array(state["y"], float), state["E0"], state["first_step"]
+        path = state.get("anchor_path")
+        p.anchor_path = None if path is None else InterfaceSprings.from_dict(path)
+        jac = state.get("jacobian")
+        p._jacobian_state[0] = 0 if jac is None else 1
+        if jac is not None:
+            p._jacobian[...] = np.array(jac, float)
         p.inputs = self._inputs()
         self._publish()
 

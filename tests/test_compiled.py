@@ -1,0 +1,151 @@
+"""The compiled kernels (fmu_src.compiled) against the numpy model, and RADAU5 against scipy.
+
+The numba right-hand side must be the numpy one term for term; the compiled DOPRI5 must
+take the numpy twin's steps; RADAU5, our own implicit integrator, is checked against an
+independent one (scipy's DOP853 at a tight tolerance) and for its energy ledger. Also the
+anchor continuation of the interface springs: a re-sampled anchor path creates no energy.
+"""
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from fmu_src import compiled
+from fmu_src.parameters import ArmParameters
+from fmu_src.plant import InterfaceSprings, IntegrationError, PlantInputs, PlantSimulator
+
+pytestmark = pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not available")
+
+
+def _random_inputs(rng, n, N, with_offset):
+    itf = InterfaceSprings(rng.uniform(1e3, 4e5, n), rng.uniform(0.0, 1e3, n), 0.37, rng.normal(size=(n, 2)),
+                           rng.normal(size=(n, 2)), rng.normal(size=(n, 2)))
+    if with_offset:
+        itf = itf.continued_from(InterfaceSprings(itf.K, itf.C, 0.3, rng.normal(size=(n, 2)), itf.v0, itf.acc),
+                                 0.35, 0.01)
+    return PlantInputs(rng.normal(size=n), rng.normal(size=(n, N)), rng.normal(size=2), itf)
+
+
+@pytest.mark.parametrize("n, N, disc, gravity", [(2, 4, "paper", 0.0), (2, 4, "second-order", 9.81),
+                                                 (3, 5, "second-order", 9.81), (1, 1, "paper", 0.0)])
+def test_compiled_rhs_equals_the_numpy_rhs(n, N, disc, gravity):
+    p = ArmParameters(n_links=n, n_segments=N, discretization=disc, gravity=gravity,
+                      k_f=[1000.0] * (n - 1) + [0.0])  # one joint without friction
+    sim = PlantSimulator(p, method="DOPRI5", compiled=True)
+    rng = np.random.default_rng(10 * n + N)
+    for k in range(6):
+        y = rng.normal(scale=0.4, size=sim.y.size)
+        u = _random_inputs(rng, n, N, with_offset=k % 2 == 1) if k % 3 else PlantInputs.zeros(n, N)
+        expected = sim.rhs(0.355, y, u)
+        out = np.empty_like(y)
+        assert compiled.rhs(0.355, y, out, sim._md, compiled.input_data(u, n))
+        np.testing.assert_allclose(out, expected, rtol=1e-11, atol=1e-11 * np.max(np.abs(expected)))
+
+
+def test_compiled_rhs_reports_a_singular_mass_matrix():
+    sim = PlantSimulator(ArmParameters(n_links=2, n_segments=4), method="DOPRI5", compiled=True)
+    y = sim.y.copy()
+    y[3] = np.nan
+    assert not compiled.rhs(0.0, y, np.empty_like(y), sim._md, compiled.input_data(sim.inputs, 2))
+
+
+def _swing(method, h, steps, rtol, compiled_=True, interface=False, continued=True):
+    """A free swing under held inputs, or (``interface``) pulled by interface springs whose
+    anchors are re-sampled every step and whose other inputs are zero."""
+    p = ArmParameters(n_links=2, n_segments=4)
+    sim = PlantSimulator(p, rtol=rtol, atol=rtol * 1e-2, method=method, compiled=compiled_)
+    sim.reset(theta0=[0.3, -0.6], phi0=np.full((2, 4), 0.03), dtheta0=[1.5, -2.0])
+    tips0 = sim.model.tip_states(sim.q, sim.dq)[0]
+    w = np.array([3.0, -5.0])
+
+    def sample(t1):  # anchors on circles through the tips, sampled with no acceleration term
+        pos = tips0 + 0.05 * np.column_stack([np.cos(w * t1) - 1, np.sin(w * t1)])
+        vel = 0.05 * w[:, None] * np.column_stack([-np.sin(w * t1), np.cos(w * t1)])
+        return InterfaceSprings(np.array([4e4, 2e4]), np.array([20.0, 0.0]), t1, pos, vel, np.zeros((2, 2)))
+
+    if interface:  # held before the first step, as an FMU's initialization leaves them (U_if(0) = 0)
+        sim.inputs = PlantInputs(np.zeros(2), np.zeros((2, 4)), np.zeros(2), sample(0.0))
+    for k in range(steps):
+        if interface:  # sampled at the step's end, as a Gauss-Seidel master hands them over
+            itf = sample(sim.t + h)
+            if not continued:  # what a plant without the continuation would integrate
+                sim.anchor_path = None
+                sim.inputs = PlantInputs.zeros(2, 4)
+            u = PlantInputs(np.zeros(2), np.zeros((2, 4)), np.zeros(2), itf)
+        else:
+            u = PlantInputs(np.array([0.3, -0.1]), np.full((2, 4), 0.05), np.array([0.2, -0.4]))
+        sim.advance(h, u)
+    return sim
+
+
+def _interface_ledger(sim):
+    """``E + U_if - (E + U_if)(0) - (W_if_ref - W_damp - W_fric - W_if_damp)`` (J); U_if(0) = 0."""
+    led = sim.energy_ledger()
+    return (sim.stored_energy(led) - sim.E0 + led["U_if"]
+            - (led["W_if_ref"] - led["W_damp"] - led["W_fric"] - led["W_if_damp"])), led
+
+
+def test_compiled_dopri5_takes_the_numpy_twins_steps():
+    a = _swing("DOPRI5", 1e-2, 20, 1e-8, compiled_=True, interface=True)
+    b = _swing("DOPRI5", 1e-2, 20, 1e-8, compiled_=False, interface=True)
+    # Same control, same arithmetic up to summation order: equal far below the tolerance (1e-8).
+    np.testing.assert_allclose(a.y, b.y, rtol=1e-7, atol=1e-10)
+    assert a._first_step == pytest.approx(b._first_step, rel=1e-3)
+
+
+@pytest.mark.parametrize("h", [1e-3, 2e-2])
+def test_radau5_matches_dop853_and_keeps_the_ledger(h):
+    T = 0.2
+    sim = _swing("RADAU5", h, int(round(T / h)), 1e-9)
+    ref = PlantSimulator(ArmParameters(n_links=2, n_segments=4))
+    ref.reset(theta0=[0.3, -0.6], phi0=np.full((2, 4), 0.03), dtheta0=[1.5, -2.0])
+    u = PlantInputs(np.array([0.3, -0.1]), np.full((2, 4), 0.05), np.array([0.2, -0.4]))
+    sol = solve_ivp(lambda t, y: ref.rhs(t, y, u), (0.0, T), ref.y, method="DOP853", rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(sim.y, sol.y[:, -1], atol=2e-7)
+    assert abs(sim.ledger_residual()) < 1e-7 * abs(sim.energy_ledger()["W_in"])
+    assert sim.stats[compiled.STATS.index("jacobians")] >= 1
+
+
+def test_radau5_is_not_bound_by_stiffness():
+    """With 16 bars per link the highest spring mode is far beyond the motion: the explicit
+    method needs steps set by stability, the L-stable one steps over it."""
+    p = ArmParameters(n_links=2, n_segments=16)
+    steps = {}
+    for method in ("DOPRI5", "RADAU5"):
+        sim = PlantSimulator(p, rtol=1e-6, atol=1e-8, method=method)
+        sim.reset(theta0=[0.3, -0.6], dtheta0=[1.0, -1.0])
+        for _ in range(10):
+            sim.advance(1e-2, PlantInputs(np.array([0.3, -0.1]), np.zeros((2, 16))))
+        steps[method] = int(sim.stats[compiled.STATS.index("steps")])
+    assert steps["RADAU5"] * 5 < steps["DOPRI5"], steps
+
+
+def test_radau5_failure_leaves_the_state_unchanged():
+    sim = PlantSimulator(ArmParameters(n_links=2, n_segments=4), method="RADAU5")
+    sim.reset(dtheta0=[1.0, 0.0])
+    sim.advance(1e-3)
+    y, t = sim.y.copy(), sim.t
+    sim.rtol = sim.atol = 1e-300  # impossible accuracy: the step size underflows
+    with pytest.raises(IntegrationError, match="RADAU5"):
+        sim.advance(1e-3, PlantInputs(np.array([1.0, 0.0]), np.zeros((2, 4))))
+    np.testing.assert_array_equal(sim.y, y)
+    assert sim.t == t
+
+
+@pytest.mark.parametrize("method", ["DOPRI5", "RADAU5"])
+def test_resampled_anchors_create_no_energy(method):
+    """Each step's anchor sample is off the previous step's path (circles sampled with no
+    acceleration term): continued from where the last step left it, the springs' ledger
+    closes to the integrator's tolerance; restarted from the raw sample, it does not."""
+    h = 1e-2
+    sim = _swing(method, h, 20, 1e-10, interface=True)
+    residual, led = _interface_ledger(sim)
+    assert led["W_if_ref"] != 0.0 and led["W_if_damp"] > 0.0
+    scale = abs(led["W_if_ref"]) + led["W_if_damp"]
+    assert abs(residual) < 1e-8 * scale
+    jumped, _ = _interface_ledger(_swing(method, h, 20, 1e-10, interface=True, continued=False))
+    assert abs(jumped) > 1e3 * max(abs(residual), 1e-14 * scale)
+    # the path is continuous: a new sample continued from it starts where it ends
+    path = sim.anchor_path
+    nxt = InterfaceSprings(path.K, path.C, sim.t + h, path.a0 + 0.01, path.v0, path.acc)
+    np.testing.assert_allclose(nxt.continued_from(path, sim.t, h).anchor(sim.t)[0], path.anchor(sim.t)[0],
+                               atol=1e-15)
