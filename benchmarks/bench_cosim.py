@@ -21,6 +21,7 @@ import tempfile
 import time
 
 from fmu_src.controller import EnergyController
+from harness import checks as ck
 from fmu_src.plant import PlantSimulator
 from harness.build import build_system
 from harness.master import cosimulate
@@ -58,6 +59,8 @@ def main(argv=None):
     ap.add_argument("--step", type=float, default=DEFAULT_STEP)
     ap.add_argument("--stop-time", type=float, default=2.0)
     ap.add_argument("--coupling", default="gauss-seidel")
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="co-simulation runs (the first in a process also loads the compiled kernels)")
     args = ap.parse_args(argv)
     sc = make_scenario("straight", stop_time=args.stop_time)
     n_steps = int(round(args.stop_time / args.step))
@@ -71,17 +74,23 @@ def main(argv=None):
         kind, base = SCHEMES[args.coupling]
         ssp = build_system(2, sc.n_segments, sc.discretization, tmp, plant_parameters=params["plant"],
                            controller_parameters=params["controller"], stop_time=sc.stop_time, kind=kind)["ssp"]
-        timings = {}
-        t_plant = _Timer(PlantSimulator, "advance")
-        t_ctrl = _Timer(EnergyController, "actions")
-        try:
-            t0 = time.perf_counter()
-            cosimulate(ssp, args.stop_time, args.step, coupling=base, output_interval=max(1e-3, args.step),
-                       monitor=energy_monitor(Kc=sc.Kc), timings=timings)
-            wall_fmu = time.perf_counter() - t0
-        finally:
-            t_plant.restore()
-            t_ctrl.restore()
+        walls = []
+        for _ in range(max(1, args.repeat)):
+            timings = {}
+            t_plant = _Timer(PlantSimulator, "advance")
+            t_ctrl = _Timer(EnergyController, "actions")
+            try:
+                t0 = time.perf_counter()
+                result = cosimulate(ssp, args.stop_time, args.step, coupling=base,
+                                    output_interval=max(1e-3, args.step), monitor=energy_monitor(Kc=sc.Kc),
+                                    timings=timings)
+                # the energy checks of the run (issue 6): passivity observer and coupling energy
+                checks = [ck.check_cosim_passivity(result), ck.check_system_balance(result, limit=1e-4)]
+                walls.append(time.perf_counter() - t0)
+            finally:
+                t_plant.restore()
+                t_ctrl.restore()
+        wall_fmu = walls[-1]
     if t_plant.calls < n_steps:
         raise SystemExit("the FMUs did not use this process's fmu_src: install the project "
                          "(pip install -e .) so the split can be measured")
@@ -94,7 +103,12 @@ def main(argv=None):
     fmi_overhead = (fmu_plant - plant_step) + (fmu_ctrl - ctrl_step) + exchange + record
 
     print(f"straight scenario, {args.stop_time:g} s, {args.coupling}, step {args.step:g} s ({n_steps} macro steps)")
-    print(f"  co-simulation through the FMUs : {wall_fmu:8.2f} s wall  ({wall_fmu / args.stop_time:.2f} x real time)")
+    for k, w in enumerate(walls):
+        print(f"  run {k + 1}: FMUs, master, energy checks : {w:8.3f} s wall  ({args.stop_time / w:.1f} times "
+              f"faster than real time){'  (loads the compiled kernels)' if k == 0 and len(walls) > 1 else ''}")
+    for c in checks:
+        print(f"  {c.name}: {'pass' if c.passed else 'FAIL'} ({c.value:.3g} {c.unit}, limit {c.limit:.3g})")
+    print(f"  co-simulation through the FMUs : {wall_fmu:8.3f} s wall  ({wall_fmu / args.stop_time:.3f} x real time)")
     print(f"  monolithic reference (LSODA)   : {wall_ref:8.2f} s wall  ({wall_ref / args.stop_time:.2f} x real time)")
     print(f"  ratio FMUs / reference         : {wall_fmu / wall_ref:8.2f}")
     print(f"  per macro step                 : {1e6 * per_step:8.1f} us")

@@ -2,13 +2,13 @@
 
 Prints, for n_segments = 4 .. 256 per link, the cost of one right-hand-side
 evaluation (library) and the wall time per simulated second of free vibration
-through the FMU (fmpy FMU2Slave, communication step 1e-3 s, default
-integrator), with the growth exponents fitted over the table. Where 1 s would
+through the FMU (fmpy FMU2Slave, communication step 1e-3 s, the FMU's
+default integrator LSODA unless --integrator), with the growth exponents fitted over the table. Where 1 s would
 take longer than --budget seconds of wall time, the run stops there and the
 figure is the measured wall time divided by the simulated time reached (marked
 "*"). Ratios are against n_segments = 4 in the same run.
 
-    python benchmarks/bench_plant.py [--budget 60] [--max-segments 256]
+    python benchmarks/bench_plant.py [--budget 60] [--max-segments 256] [--integrator RADAU5]
 """
 from __future__ import annotations
 
@@ -35,9 +35,10 @@ def rhs_cost(N, repeats=None):
     return (time.perf_counter() - t0) / repeats
 
 
-def free_vibration(N, out_dir, budget, h=1e-3, T=1.0):
+def free_vibration(N, out_dir, budget, h=1e-3, T=1.0, integrator="LSODA"):
     path = build_plant(2, N, "paper", out_dir)
     start = {f"phi0[1,{j}]": 0.2 / N for j in range(1, N + 1)}  # smooth initial bend, 0.2 rad in total
+    start["integrator"] = integrator
     with FMUInstance(path, f"bench{N}") as fmu:
         fmu.initialize(start)
         t0 = time.perf_counter()
@@ -55,6 +56,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--budget", type=float, default=60.0, help="wall seconds per FMU run (default 60)")
     ap.add_argument("--max-segments", type=int, default=256)
+    ap.add_argument("--integrator", default="LSODA", help="the plant FMU's integrator (default: its default)")
     args = ap.parse_args(argv)
     Ns = [N for N in (4, 8, 16, 32, 64, 128, 256) if N <= args.max_segments]
     rows = []
@@ -71,7 +73,7 @@ def main(argv=None):
                 print(f"{N:7d} {2 + 2 * N:5d} {c * 1e3:10.3f} {c / rows[0][1]:7.1f} {'skipped':>11} "
                       f"{'':>8} {'':>8}", flush=True)
                 continue
-            w, reached = free_vibration(N, tmp, args.budget)
+            w, reached = free_vibration(N, tmp, args.budget, integrator=args.integrator)
             over_budget = reached < 1.0 - 1e-9
             rows.append((N, c, w, reached))
             mark = "*" if over_budget else " "

@@ -46,6 +46,10 @@ from harness.build import build_plant, build_system
 from harness.plant_run import chirp_inputs, piecewise_random_inputs, run_plant
 
 PAPER_PHI11 = {"straight": 1.2, "loop": 0.8}  # deg, the paper's Section 4 ("about")
+#: Communication steps (s) of the scheme table (straight scenario; the loop at 1e-3 s), and
+#: the larger ones at which the interface schemes are also run to find their largest passive step.
+SCHEME_STEPS = (1e-4, 1e-3, 1e-2)
+INTERFACE_SCAN_STEPS = (2e-2, 5e-2, 1e-1)
 KC = 4e5  # N/m, the paper's virtual stiffness: energies of the virtual springs at the plant's state
 
 
@@ -110,8 +114,12 @@ def run_verification(out_dir="verification", quick: bool = False, progress: bool
     from harness.scenarios import SCHEMES
     for name in ("straight", "loop"):
         for scheme in SCHEMES:
-            futures[("scheme", name, scheme)] = pool.submit(jobs.run_scheme, name, scheme, 1e-3, S["T_scen"][name],
-                                                            str(fmu_dir / f"{name}_{scheme}"))
+            steps = SCHEME_STEPS if name == "straight" else (1e-3,)
+            if name == "straight" and scheme.startswith("interface"):
+                steps = steps + INTERFACE_SCAN_STEPS
+            for h in steps:
+                futures[("scheme", name, scheme, h)] = pool.submit(
+                    jobs.run_scheme, name, scheme, h, S["T_scen"][name], str(fmu_dir / f"{name}_{scheme}_{h:g}"))
     try:
         # ---- 1. plant FMU energy (in this process, while the workers run)
         say("plant FMU: free vibration, random inputs, chirp")
@@ -145,9 +153,9 @@ def run_verification(out_dir="verification", quick: bool = False, progress: bool
         studies["coupling_energy"] = _coupling_energy(futures, S, checks)
         figures["coupling_energy"] = studies["coupling_energy"].pop("figure")
 
-        # ---- 7. coupling schemes at a communication step of 1e-3 s
-        say("coupling schemes at 1e-3 s against the monolithic reference")
-        studies["schemes_at_1e-3"] = _schemes(futures, S, checks)
+        # ---- 7. coupling schemes at large communication steps
+        say("coupling schemes at 1e-4 to 1e-1 s against the monolithic reference")
+        studies["schemes"] = _schemes(futures, S, checks)
 
         # ---- 4b. passivity observer scans
         say("passivity observer: largest passive communication step")
@@ -445,37 +453,71 @@ def _coupling_energy(futures, S, checks):
 
 
 def _schemes(futures, S, checks):
-    """Every scheme at 1e-3 s; the interface schemes must meet issue 6's criteria."""
+    """Every scheme against the monolithic reference (issue 6's table), its largest passive step,
+    and the interface schemes against issue 6's criteria at 1e-3 s on both scenarios."""
     from harness.coupling_study import tip_difference
     from harness.scenarios import SCHEMES
 
-    table = []
-    for name in ("straight", "loop"):
+    rows = []
+    for (kind, name, scheme, h), fut in sorted(((k, f) for k, f in futures.items() if k[0] == "scheme"),
+                                               key=lambda kf: (kf[0][1], list(SCHEMES).index(kf[0][2]), kf[0][3])):
         ref = futures[("reference", name)].result()["result"]
         phi_ref = float(np.max(np.abs(ref["plant.phi[1,1]"])))
-        for scheme in SCHEMES:
-            run = futures[("scheme", name, scheme)].result()
-            r = run["result"]
-            ok = run["status"] == "ok"
-            grid = np.clip(np.round(r["time"] / 1e-3).astype(int), 0, ref.size - 1)
-            phi_err = float(np.max(np.abs(r["plant.phi[1,1]"]))) / phi_ref - 1
-            tip = tip_difference(r, ref[grid])
-            created = ck.coupling_energy(r)
-            crossed = ck.interface_throughput(r)
-            rel = float(abs(created[-1]) / crossed) if crossed > 0 else float("inf")
-            po = ck.check_cosim_passivity(r)
-            table.append({"scenario": name, "scheme": scheme, "status": run["status"][:120],
-                          "phi11_error": phi_err, "tip_distance_m": tip, "coupling_energy_over_crossed": rel,
-                          "min_passivity_observer_J": po.value, "wall_s": run["wall_s"],
-                          "x_real_time": run["wall_s"] / max(float(r["time"][-1]), 1e-12)})
-            if scheme.startswith("interface"):
-                good = ok and po.passed and abs(phi_err) <= 0.01 and tip <= 1e-4 and rel <= 1e-4
-                checks.append(ck.Check(
-                    f"{name}: {scheme} at h = 1e-3 s: passive, |phi_11| within 1 %, tip within 0.1 mm, "
-                    f"coupling energy below 1e-4 of what crossed", bool(good), max(abs(phi_err) / 0.01, tip / 1e-4, rel / 1e-4),
-                    1.0, "1", f"{run['status'][:60]}; phi_11 error {phi_err:+.2e}, tip {tip:.2e} m, coupling energy "
-                    f"{rel:.2e} of {crossed:.4g} J, min observer {po.value:.3g} J, wall {run['wall_s']:.1f} s"))
-    return {"rows": table}
+        run = fut.result()
+        r = run["result"]
+        ok = run["status"] == "ok"
+        grid = np.clip(np.round(r["time"] / 1e-3).astype(int), 0, ref.size - 1)
+        phi_err = float(np.max(np.abs(r["plant.phi[1,1]"]))) / phi_ref - 1
+        tip = tip_difference(r, ref[grid])
+        crossed = ck.interface_throughput(r)
+        rel = float(abs(ck.coupling_energy(r)[-1]) / crossed) if crossed > 0 else float("inf")
+        po = ck.check_cosim_passivity(r)
+        rows.append({"scenario": name, "scheme": scheme, "step_s": h, "status": run["status"][:120],
+                     "passive": bool(ok and po.passed), "phi11_error": phi_err, "tip_distance_m": tip,
+                     "coupling_energy_over_crossed": rel, "min_passivity_observer_J": po.value,
+                     "wall_s": run["wall_s"], "simulated_s": float(r["time"][-1])})
+        if scheme.startswith("interface") and h == 1e-3:
+            good = ok and po.passed and abs(phi_err) <= 0.01 and tip <= 1e-4 and rel <= 1e-4
+            checks.append(ck.Check(
+                f"{name}: {scheme} at h = 1e-3 s: passive, |phi_11| within 1 %, tip within 0.1 mm, "
+                f"coupling energy below 1e-4 of what crossed", bool(good), max(abs(phi_err) / 0.01, tip / 1e-4, rel / 1e-4),
+                1.0, "1", f"{run['status'][:60]}; phi_11 error {phi_err:+.2e}, tip {tip:.2e} m, coupling energy "
+                f"{rel:.2e} of {crossed:.4g} J, min observer {po.value:.3g} J, wall {run['wall_s']:.1f} s"))
+    largest = {}
+    for scheme, (kind, coupling) in SCHEMES.items():
+        if kind == "torque":  # from the held-pose observer scan (section 4b): the plain exchange's limit
+            scan = futures[("po", coupling)].result()
+            passive = [r["step"] for r in scan if r["passive"]]
+            largest[scheme] = {"largest_passive_step_s": max(passive) if passive else 0.0,
+                               "from": "passivity observer, pose held (section 4b)"}
+        else:
+            mine = sorted((r for r in rows if r["scheme"] == scheme and r["scenario"] == "straight"),
+                          key=lambda r: r["step_s"])
+            passive = [r["step_s"] for r in mine if r["passive"]]
+            failed = [r["step_s"] for r in mine if not r["passive"]]
+            best = max((h for h in passive if not failed or h < min(failed)), default=0.0)
+            largest[scheme] = {"largest_passive_step_s": best,
+                               "from": "straight scenario, steps " + ", ".join(f"{r['step_s']:g}" for r in mine)
+                                       + (f"; not passive at {min(failed):g} s" if failed else "; passive at all")}
+            checks.append(ck.Check(f"{scheme}: passive at every communication step up to 1e-2 s (straight)",
+                                   best >= 1e-2, best, 1e-2, "s", largest[scheme]["from"]))
+    return {"rows": rows, "largest_passive_step": largest}
+
+
+def _schemes_html(study) -> str:
+    """Issue 6's table: per scheme the largest passive step, the error and the wall time per step."""
+    head = ("<tr><th>scheme</th><th>largest passive step (s)</th><th>scenario</th><th>step (s)</th><th>result</th>"
+            "<th>max |phi_11| error</th><th>max tip distance (m)</th><th>coupling energy / crossed</th>"
+            "<th>min observer (J)</th><th>wall (s)</th><th>x faster than real time</th></tr>")
+    out = []
+    for r in study["rows"]:
+        lp = study["largest_passive_step"].get(r["scheme"], {}).get("largest_passive_step_s", float("nan"))
+        speed = r["simulated_s"] / r["wall_s"] if r["wall_s"] > 0 else float("nan")
+        out.append(f"<tr><td>{r['scheme']}</td><td>{lp:g}</td><td>{r['scenario']}</td><td>{r['step_s']:g}</td>"
+                   f"<td>{html.escape(r['status'][:40])}</td><td>{r['phi11_error']:+.2e}</td>"
+                   f"<td>{r['tip_distance_m']:.2e}</td><td>{r['coupling_energy_over_crossed']:.2e}</td>"
+                   f"<td>{r['min_passivity_observer_J']:.3g}</td><td>{r['wall_s']:.2f}</td><td>{speed:.2f}</td></tr>")
+    return f"<h2>coupling schemes against the monolithic reference</h2><table>{head}{''.join(out)}</table>"
 
 
 def _passivity_scan(futures, checks):
@@ -608,6 +650,7 @@ def _html(summary, figures, quick):
                    f"{base64.b64encode(v).decode()}'/>" for k, v in figures.items())
     verdict = "all checks passed" if summary["passed"] else "SOME CHECKS FAILED"
     studies = html.escape(json.dumps(summary.get("studies", {}), indent=1))
+    schemes = _schemes_html(summary["studies"]["schemes"]) if "schemes" in summary.get("studies", {}) else ""
     return f"""<!DOCTYPE html><html><head><meta charset="utf-8"><title>flexarm verification</title>
 <style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:4px 8px;text-align:left}}pre{{background:#f6f8fa;padding:1em}}</style></head><body>
@@ -615,4 +658,4 @@ td,th{{border:1px solid #ccc;padding:4px 8px;text-align:left}}pre{{background:#f
 <p>Paper's Section 4 data, 2 links x 4 segments through the FMUs{' (quick mode: short runs, small segment counts)' if quick else ''};
 Python {platform.python_version()}, numpy {np.__version__}, {time.strftime('%Y-%m-%d %H:%M:%S')}.</p>
 <table><tr><th>check</th><th>verdict</th><th>value</th><th>limit</th><th>unit</th><th>detail</th></tr>
-{''.join(rows)}</table>{imgs}<h2>study tables</h2><pre>{studies}</pre></body></html>"""
+{''.join(rows)}</table>{schemes}{imgs}<h2>study tables</h2><pre>{studies}</pre></body></html>"""
