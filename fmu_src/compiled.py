@@ -668,3 +668,54 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats):
         if not math.isfinite(y[j]):
             return NOT_FINITE, y0.copy(), dt, t
     return OK, y, dt, t
+
+
+@njit(cache=True, error_model="numpy")
+def ledger_terms(y, md, tips):
+    """``(E_kin, E_el, E_grav)`` (J) at the state ``y``, and the link tips (m) into ``tips``
+    (n_links, 2): ``ArmModel.kinetic_energy``, ``elastic_energy``, ``gravity_energy`` and
+    ``tip_positions`` in one pass."""
+    (n, N, T, T_inv, DTz, Ez, DPhi, spring_b, spring_c, G, Mz_const, lS, bar_length, tip_last,
+     gravity, tau_S, tau_C, v_s, k_f) = md
+    nq = T.shape[0]
+    B = nq - n
+    z = np.empty(nq)
+    dz = np.empty(nq)
+    for r in range(nq):
+        s1 = 0.0
+        s2 = 0.0
+        for k in range(nq):
+            s1 += T[r, k] * y[k]
+            s2 += T[r, k] * y[nq + k]
+        z[r] = s1
+        dz[r] = s2
+    c = np.cos(z[n:])
+    s = np.sin(z[n:])
+    E_kin = 0.0
+    for r in range(nq):
+        for k in range(nq):
+            E_kin += dz[r] * Mz_const[r, k] * dz[k]
+    for m in range(B):
+        for k in range(B):
+            E_kin += dz[n + m] * G[m, k] * (c[m] * c[k] + s[m] * s[k]) * dz[n + k]
+    E_el = 0.0
+    for r in range(B):
+        phi = 0.0
+        for k in range(B):
+            phi += DPhi[r, k] * y[n + k]
+        E_el += spring_b[r] * (1.0 - math.cos(phi))
+    E_grav = 0.0
+    if gravity != 0.0:
+        for m in range(B):
+            E_grav += gravity * lS[m] * s[m]
+    px = 0.0
+    py = 0.0
+    i = 0
+    for m in range(B):
+        px += bar_length[m] * c[m]
+        py += bar_length[m] * s[m]
+        if i < n and m == tip_last[i]:
+            tips[i, 0] = px
+            tips[i, 1] = py
+            i += 1
+    return 0.5 * E_kin, E_el, E_grav

@@ -408,32 +408,41 @@ class PlantSimulator:
         led = self.energy_ledger() if ledger is None else ledger
         return led["E_kin"] + led["E_el"] + led["E_fric"] + led["E_grav"]
 
-    def energy_ledger(self) -> dict:
+    def _energies_and_tips(self):
+        """``(E_kin, E_el, E_grav, tips (n_links, 2))`` at the current state."""
+        m, q = self.model, self.q
+        if self.compiled:
+            tips = np.empty((self.params.n_links, 2))
+            E_kin, E_el, E_grav = _compiled.ledger_terms(self.y, self._md, tips)
+            return E_kin, E_el, E_grav, tips
+        return m.kinetic_energy(q, self.dq), m.elastic_energy(q), m.gravity_energy(q), m.tip_positions(q)
+
+    def energy_ledger(self, _terms=None) -> dict:
         """The contract's ledger at the current state (J)."""
-        m, p = self.model, self.params
-        q, dq = self.q, self.dq
+        p = self.params
+        E_kin, E_el, E_grav, tips = self._energies_and_tips() if _terms is None else _terms
         w = self.y[self._i_w:]
         return {
-            "E_kin": m.kinetic_energy(q, dq),
-            "E_el": m.elastic_energy(q),
+            "E_kin": E_kin,
+            "E_el": E_el,
             "E_fric": friction_energy(self.tau_f, p.k_f),
-            "E_grav": m.gravity_energy(q),
+            "E_grav": E_grav,
             "W_in": float(w[0]),
             "W_damp": float(w[1]),
             "W_fric": float(w[2]),
-            "U_if": self.interface_energy(),
+            "U_if": self.interface_energy(tips),
             "W_if_ref": float(w[3]),
             "W_if_damp": float(w[4]),
         }
 
-    def interface_energy(self) -> float:
+    def interface_energy(self, tips=None) -> float:
         """Energy in the interface springs (J) at the current state and time: with the
         anchors where the last step left them (where the next one starts), or, before
         the first step, where the inputs put them."""
         itf = self.anchor_path if self.anchor_path is not None else self.inputs.interface
         if itf is None or not itf.active():
             return 0.0
-        pos, _ = self.model.tip_states(self.q, self.dq)
+        pos = self.model.tip_positions(self.q) if tips is None else tips
         a, _ = itf.anchor(self.t)
         return 0.5 * float(itf.K @ np.sum((pos - a) ** 2, axis=1))
 
@@ -448,7 +457,8 @@ class PlantSimulator:
         m, p = self.model, self.params
         n = p.n_links
         q, dq = self.q, self.dq
-        tips = m.tip_positions(q)
+        terms = self._energies_and_tips()
+        tips = terms[3]
         out = {
             "theta": q[:n].copy(),
             "dtheta": dq[:n].copy(),
@@ -458,5 +468,5 @@ class PlantSimulator:
             "y_tip": tips[:, 1],
             "tau_f": self.tau_f.copy(),
         }
-        out.update(self.energy_ledger())
+        out.update(self.energy_ledger(terms))
         return out

@@ -149,3 +149,20 @@ def test_resampled_anchors_create_no_energy(method):
     nxt = InterfaceSprings(path.K, path.C, sim.t + h, path.a0 + 0.01, path.v0, path.acc)
     np.testing.assert_allclose(nxt.continued_from(path, sim.t, h).anchor(sim.t)[0], path.anchor(sim.t)[0],
                                atol=1e-15)
+
+
+@pytest.mark.parametrize("n, N, disc", [(2, 4, "paper"), (3, 5, "second-order"), (1, 1, "paper")])
+def test_compiled_ledger_terms_equal_the_models(n, N, disc):
+    p = ArmParameters(n_links=n, n_segments=N, discretization=disc, gravity=9.81)
+    sim = PlantSimulator(p, method="DOPRI5", compiled=True)
+    m = sim.model
+    rng = np.random.default_rng(n + 7 * N)
+    for _ in range(4):
+        y = rng.normal(scale=0.5, size=sim.y.size)
+        q, dq = y[:m.n_q], y[m.n_q:2 * m.n_q]
+        tips = np.empty((n, 2))
+        E_kin, E_el, E_grav = compiled.ledger_terms(y, sim._md, tips)
+        assert E_kin == pytest.approx(m.kinetic_energy(q, dq), rel=1e-12)
+        assert E_el == pytest.approx(m.elastic_energy(q), rel=1e-12)
+        assert E_grav == pytest.approx(m.gravity_energy(q), rel=1e-12, abs=1e-12)
+        np.testing.assert_allclose(tips, m.tip_positions(q), rtol=1e-13, atol=1e-13)
