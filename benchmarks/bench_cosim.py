@@ -1,9 +1,12 @@
 """The straight scenario end to end: through the FMUs and through the monolithic reference, same run.
 
 Prints the wall time of the paper's straight scenario (2 s) co-simulated
-through the two FMUs (fmpy master, Gauss-Seidel, default step) and integrated
-as one ODE (the monolithic reference), their ratio, the real-time factor, and
-the cost of one macro step split into
+through the two FMUs (fmpy master, Gauss-Seidel, default step; ``--repeat``
+runs, the first of which also loads the compiled kernels), end to end: the
+FMUs extracted and instantiated, the run, and the energy checks (passivity
+observer, coupling energy). Also the same task integrated as one ODE (the
+monolithic reference), their ratio, the real-time factor, and the cost of one
+macro step (last run) split into
 
 * plant integration: time inside ``PlantSimulator.advance`` (the library call
   the plant FMU's doStep makes);
@@ -104,8 +107,10 @@ def main(argv=None):
 
     print(f"straight scenario, {args.stop_time:g} s, {args.coupling}, step {args.step:g} s ({n_steps} macro steps)")
     for k, w in enumerate(walls):
-        print(f"  run {k + 1}: FMUs, master, energy checks : {w:8.3f} s wall  ({args.stop_time / w:.1f} times "
-              f"faster than real time){'  (loads the compiled kernels)' if k == 0 and len(walls) > 1 else ''}")
+        speed = (f"{args.stop_time / w:.1f} times faster than real time" if w < args.stop_time
+                 else f"{w / args.stop_time:.1f} times slower than real time")
+        print(f"  run {k + 1}: FMUs, master, energy checks : {w:8.3f} s wall  ({speed})"
+              f"{'  (loads the compiled kernels)' if k == 0 and len(walls) > 1 else ''}")
     for c in checks:
         print(f"  {c.name}: {'pass' if c.passed else 'FAIL'} ({c.value:.3g} {c.unit}, limit {c.limit:.3g})")
     print(f"  co-simulation through the FMUs : {wall_fmu:8.3f} s wall  ({wall_fmu / args.stop_time:.3f} x real time)")
