@@ -122,6 +122,20 @@ def workspace(md, stats):
 
 
 @njit(cache=True, error_model="numpy")
+def _absolute_angles(T, y, z, dz):
+    """``z = T q`` and ``dz = T dq`` (rad, rad/s) from the state ``y = [q, dq, ...]``."""
+    nq = T.shape[0]
+    for r in range(nq):
+        s1 = 0.0
+        s2 = 0.0
+        for k in range(nq):
+            s1 += T[r, k] * y[k]
+            s2 += T[r, k] * y[nq + k]
+        z[r] = s1
+        dz[r] = s2
+
+
+@njit(cache=True, error_model="numpy")
 def rhs(t, y, out, md, u):
     """``out = dy/dt`` at ``(t, y)`` with held inputs ``u``; False if the mass matrix is not
     positive definite. Same equations as ``PlantSimulator.rhs``."""
@@ -138,14 +152,7 @@ def _rhs(t, y, out, md, u, ws):
     nq = T.shape[0]
     B = nq - n
     iw = 2 * nq + n
-    for r in range(nq):
-        s1 = 0.0
-        s2 = 0.0
-        for k in range(nq):
-            s1 += T[r, k] * y[k]
-            s2 += T[r, k] * y[nq + k]
-        z[r] = s1
-        dz[r] = s2
+    _absolute_angles(T, y, z, dz)
     for m in range(B):
         c[m] = math.cos(z[n + m])
         s[m] = math.sin(z[n + m])
@@ -502,6 +509,16 @@ def _predict_factor(h, h_old, err, err_old):
 
 
 @njit(cache=True, error_model="numpy")
+def _radau_error_norm(e, y, Z, rtol, atol):
+    """RMS of the error estimate ``e`` scaled by ``atol + rtol max(|y|, |y_new|)``."""
+    s2 = 0.0
+    for j in range(y.size):
+        sc = atol + max(abs(y[j]), abs(y[j] + Z[2, j])) * rtol
+        s2 += (e[j] / sc) ** 2
+    return math.sqrt(s2 / y.size)
+
+
+@njit(cache=True, error_model="numpy")
 def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats):
     """Integrate from ``t`` over ``h`` (s) with RADAU5; ``dt`` the carried step proposal
     (0: none). ``J`` (ny, ny) is the carried Jacobian, valid if ``jac_state[0] == 1``;
@@ -605,11 +622,7 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats):
                 fr[j] = f[j] + ze
                 ftmp[j] = ze
             _block_solve(LUr, pr, J, n_dyn, _MU_REAL / hs, fr)
-            s2 = 0.0
-            for j in range(ny):
-                sc = atol + max(abs(y[j]), abs(y[j] + Z[2, j])) * rtol
-                s2 += (fr[j] / sc) ** 2
-            err = math.sqrt(s2 / ny)
+            err = _radau_error_norm(fr, y, Z, rtol, atol)
             safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
             if rejected and err > 1.0:
                 for j in range(ny):
@@ -618,11 +631,7 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats):
                     for j in range(ny):
                         fr[j] = F[0, j] + ftmp[j]
                     _block_solve(LUr, pr, J, n_dyn, _MU_REAL / hs, fr)
-                    s2 = 0.0
-                    for j in range(ny):
-                        sc = atol + max(abs(y[j]), abs(y[j] + Z[2, j])) * rtol
-                        s2 += (fr[j] / sc) ** 2
-                    err = math.sqrt(s2 / ny)
+                    err = _radau_error_norm(fr, y, Z, rtol, atol)
             if not math.isfinite(err):
                 err = math.inf
             if err > 1.0:
@@ -681,14 +690,7 @@ def ledger_terms(y, md, tips):
     B = nq - n
     z = np.empty(nq)
     dz = np.empty(nq)
-    for r in range(nq):
-        s1 = 0.0
-        s2 = 0.0
-        for k in range(nq):
-            s1 += T[r, k] * y[k]
-            s2 += T[r, k] * y[nq + k]
-        z[r] = s1
-        dz[r] = s2
+    _absolute_angles(T, y, z, dz)
     c = np.cos(z[n:])
     s = np.sin(z[n:])
     E_kin = 0.0

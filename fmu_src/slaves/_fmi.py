@@ -193,20 +193,8 @@ class ModelSlave(Fmi2Slave):
         if plan is None:
             return super().get_real(vrs)
         idx, groups = plan
-        if groups is not None:  # what _output_getter does, once per call
-            if self._dirty:
-                self._dirty = False
-                try:
-                    self.initialize()
-                except Exception:  # noqa: BLE001 - reported when initialization ends
-                    pass
-            if self._stale:
-                for group in groups & self._stale:
-                    self._stale.discard(group)
-                    try:
-                        self.refresh_outputs(group)
-                    except Exception as exc:  # noqa: BLE001 - must not raise into pythonfmu
-                        self.log(f"computing the outputs failed: {exc!r}", Fmi2Status.error)
+        if groups is not None:
+            self._bring_outputs_up_to_date(groups)
         return self._buffer[idx].tolist()
 
     def set_real(self, vrs, values):
@@ -239,22 +227,27 @@ class ModelSlave(Fmi2Slave):
         arrays = self._arrays
 
         def get_value():
-            if self._dirty:
-                self._dirty = False
-                try:
-                    self.initialize()
-                except Exception:  # noqa: BLE001 - reported when initialization ends
-                    pass
-            if self._stale:
-                group = self.output_group.get(name)
-                if group in self._stale:
-                    self._stale.discard(group)
-                    try:
-                        self.refresh_outputs(group)
-                    except Exception as exc:  # noqa: BLE001 - a getter must not raise into pythonfmu
-                        self.log(f"computing the outputs failed: {exc!r}", Fmi2Status.error)
+            self._bring_outputs_up_to_date((self.output_group.get(name),))
             return float(arrays[name][idx])
         return get_value
+
+    def _bring_outputs_up_to_date(self, groups) -> None:
+        """Before outputs of ``groups`` are read: re-initialize if a setter changed the model
+        while initializing, and recompute the stale groups among them. Never raises (a
+        getter must not raise into pythonfmu)."""
+        if self._dirty:
+            self._dirty = False
+            try:
+                self.initialize()
+            except Exception:  # noqa: BLE001 - reported when initialization ends
+                pass
+        if self._stale:
+            for group in [g for g in groups if g in self._stale]:
+                self._stale.discard(group)
+                try:
+                    self.refresh_outputs(group)
+                except Exception as exc:  # noqa: BLE001
+                    self.log(f"computing the outputs failed: {exc!r}", Fmi2Status.error)
 
     def mark_outputs_stale(self) -> None:
         """The model's state changed: every output group must be recomputed when read."""
