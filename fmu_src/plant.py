@@ -33,7 +33,7 @@ from .parameters import ArmParameters
 #: its step is bounded by stability (the sliding joints' friction states, rate
 #: up to ``k_f |dtheta| / tau_C``, about 2e4 1/s in the paper's scenarios).
 #: ``RADAU5``, implicit Radau IIA of order 5, L-stable, takes steps set by
-#: accuracy alone: the method for large communication steps (it needs numba).
+#: accuracy alone: the method for stiff chains, i.e. many segments (it needs numba).
 #: The others are scipy.integrate.solve_ivp methods, restarted at every step:
 #: LSODA switches between non-stiff Adams and stiff BDF by itself; Radau and BDF
 #: are implicit.
@@ -186,9 +186,10 @@ class PlantSimulator:
     method : str
         One of :data:`METHODS`.
     compiled : bool, optional
-        ``DOPRI5`` only: integrate with the numba kernels of :mod:`fmu_src.compiled`
-        (default: whenever they are available) or with the numpy twin (``False``).
-        Both give the same result to round-off.
+        Integrate ``DOPRI5`` and evaluate the ledger with the numba kernels of
+        :mod:`fmu_src.compiled` (default: whenever they are available), or with the
+        numpy twins (``False``; ``RADAU5`` then refuses). Both give the same result
+        to round-off.
 
     Attributes
     ----------
