@@ -24,14 +24,21 @@ import os
 
 import numpy as np
 
-try:  # numba is a dependency, but the model must still run where it cannot be imported
-    from numba import njit
-    AVAILABLE = os.environ.get("FLEXARM_COMPILED", "1") != "0"
-except ImportError:  # pragma: no cover - exercised only without numba
-    AVAILABLE = False
+def _no_jit(*args, **kwargs):
+    """Stands in for ``numba.njit``: the functions stay plain Python (and unused)."""
+    return (lambda f: f) if not args or not callable(args[0]) else args[0]
 
-    def njit(*args, **kwargs):
-        return (lambda f: f) if not args or not callable(args[0]) else args[0]
+
+# numba is a dependency, but the model must still run where it cannot be imported;
+# with FLEXARM_COMPILED=0 it is not even imported.
+AVAILABLE = os.environ.get("FLEXARM_COMPILED", "1") != "0"
+njit = _no_jit
+if AVAILABLE:
+    try:
+        import numba
+        njit = numba.njit
+    except ImportError:  # pragma: no cover - exercised only without numba
+        AVAILABLE = False
 
 #: Status codes of :func:`dopri5_advance`.
 OK, STEP_UNDERFLOW, NOT_POSITIVE_DEFINITE, NOT_FINITE = 0, 1, 2, 3
