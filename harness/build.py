@@ -73,24 +73,25 @@ def _build(script_name: str, script: str, out_dir: Path) -> Path:
     return Path(path)
 
 
+def _build_model(model: str, module: str, n_links, n_segments, discretization, out_dir) -> Path:
+    """Build ``<model>_<tag>.fmu`` from the slave module ``fmu_src.slaves.<module>``."""
+    _check_topology(n_links, n_segments, discretization)
+    name = f"{model}_{topology_tag(n_links, n_segments, discretization)}"
+    script = _SLAVE_TEMPLATE.format(model=model, module=module, n_links=int(n_links),
+                                    n_segments=int(n_segments), discretization=discretization)
+    return _build(name, script, Path(out_dir))
+
+
 def build_plant(n_links: int = 2, n_segments: int = 4, discretization: str = "paper",
                 out_dir: str | Path = ".") -> Path:
     """Build ``FlexibleArm_<tag>.fmu`` into ``out_dir`` and return its path."""
-    _check_topology(n_links, n_segments, discretization)
-    name = f"FlexibleArm_{topology_tag(n_links, n_segments, discretization)}"
-    script = _SLAVE_TEMPLATE.format(model="FlexibleArm", module="flexible_arm", n_links=int(n_links),
-                                    n_segments=int(n_segments), discretization=discretization)
-    return _build(name, script, Path(out_dir))
+    return _build_model("FlexibleArm", "flexible_arm", n_links, n_segments, discretization, out_dir)
 
 
 def build_controller(n_links: int = 2, n_segments: int = 4, discretization: str = "paper",
                      out_dir: str | Path = ".") -> Path:
     """Build ``EnergyController_<tag>.fmu`` into ``out_dir`` and return its path."""
-    _check_topology(n_links, n_segments, discretization)
-    name = f"EnergyController_{topology_tag(n_links, n_segments, discretization)}"
-    script = _SLAVE_TEMPLATE.format(model="EnergyController", module="energy_controller", n_links=int(n_links),
-                                    n_segments=int(n_segments), discretization=discretization)
-    return _build(name, script, Path(out_dir))
+    return _build_model("EnergyController", "energy_controller", n_links, n_segments, discretization, out_dir)
 
 
 #: Systems: ``torque`` exchanges the joint torques and lumped moments (the paper's law, held
