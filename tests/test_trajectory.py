@@ -88,19 +88,23 @@ def test_inverse_kinematics_round_trip_and_velocities(elbow):
 
 
 @pytest.mark.parametrize("kind", [1, 2])
-def test_desired_velocities_are_the_derivatives_of_the_desired_points(kind):
+def test_desired_velocities_and_accelerations_are_the_derivatives(kind):
+    """Central differences of the desired points give the velocities, of the velocities the
+    accelerations."""
     T = 2.0 if kind == 1 else 4.0
     tr = Trajectory(kind, [L1, L2], T_task=T, elbow=-1)
     h = 1e-6
     for t in np.linspace(0.05 * T, 0.95 * T, 9):
         x, v = tr.desired(t)
-        xp, _ = tr.desired(t + h)
-        xm, _ = tr.desired(t - h)
+        (xp, vp), (xm, vm) = tr.desired(t + h), tr.desired(t - h)
         np.testing.assert_allclose(v, (xp - xm) / (2 * h), atol=1e-7)
+        a = tr.desired_acceleration(t)
+        np.testing.assert_allclose(a, (vp - vm) / (2 * h), atol=2e-6 * max(1.0, np.abs(a).max()))
         # The intermediate joint sits on a rigid link 1, link 2 reaches the end effector.
         assert np.linalg.norm(x[0]) == pytest.approx(L1, abs=1e-13)
         assert np.linalg.norm(x[1] - x[0]) == pytest.approx(L2, abs=1e-13)
     assert np.all(np.isfinite(tr.desired(0.0)[1])) and np.all(tr.desired(0.0)[1] == 0)
+    assert np.all(tr.desired_acceleration(0.0) == 0) and np.all(tr.desired_acceleration(T) == 0)
 
 
 def test_loop_starts_on_its_first_point():
@@ -122,15 +126,3 @@ def test_invalid_trajectories_are_refused_by_name(kwargs, name):
     with pytest.raises(ParameterError) as info:
         Trajectory(**kwargs)
     assert info.value.name == name
-
-
-@pytest.mark.parametrize("kind", [1, 2])
-def test_desired_accelerations_are_the_derivatives_of_the_desired_velocities(kind):
-    T = 2.0 if kind == 1 else 4.0
-    tr = Trajectory(kind, [L1, L2], T_task=T, elbow=-1)
-    h = 1e-6
-    for t in np.linspace(0.05 * T, 0.95 * T, 9):
-        a = tr.desired_acceleration(t)
-        vp, vm = tr.desired(t + h)[1], tr.desired(t - h)[1]
-        np.testing.assert_allclose(a, (vp - vm) / (2 * h), atol=2e-6 * max(1.0, np.abs(a).max()))
-    assert np.all(tr.desired_acceleration(0.0) == 0) and np.all(tr.desired_acceleration(T) == 0)
