@@ -43,16 +43,18 @@ if AVAILABLE:
 #: Status codes of :func:`dopri5_advance`.
 OK, STEP_UNDERFLOW, NOT_POSITIVE_DEFINITE, NOT_FINITE = 0, 1, 2, 3
 
-# Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, table 5.2), as in fmu_src.plant.
-_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
-_A = np.zeros((7, 7))
+# Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, table 5.2), shared with the
+# numpy twin in fmu_src.plant: nodes DP_C, stages DP_A (row s: the weights of stages < s),
+# 5th-order weights DP_B (= DP_A[6], first same as last), error weights DP_E.
+DP_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+DP_A = np.zeros((7, 7))
 for _s, _row in enumerate([[], [1 / 5], [3 / 40, 9 / 40], [44 / 45, -56 / 15, 32 / 9],
                            [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729],
                            [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
                            [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84]]):
-    _A[_s, :len(_row)] = _row
-_B = _A[6].copy()
-_E = _B - np.array([5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
+    DP_A[_s, :len(_row)] = _row
+DP_B = DP_A[6].copy()
+DP_E = DP_B - np.array([5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
 
 
 def model_data(model, params):
@@ -301,16 +303,16 @@ def dopri5_advance(t, h, y0, dt, rtol, atol, md, u, stats):
             for j in range(ny):
                 acc_ = 0.0
                 for r in range(st):
-                    acc_ += _A[st, r] * k[r, j]
+                    acc_ += DP_A[st, r] * k[r, j]
                 ytmp[j] = y[j] + step * acc_
-            if not _rhs(t + _C[st] * step, ytmp, k[st], md, u, ws):
+            if not _rhs(t + DP_C[st] * step, ytmp, k[st], md, u, ws):
                 return NOT_POSITIVE_DEFINITE, y0.copy(), dt, t
         # ytmp is now the 5th-order solution (stage 7 is evaluated at it: FSAL)
         err2 = 0.0
         for j in range(ny):
             e = 0.0
             for r in range(7):
-                e += _E[r] * k[r, j]
+                e += DP_E[r] * k[r, j]
             sc = atol + rtol * max(abs(y[j]), abs(ytmp[j]))
             x = step * e / sc
             err2 += x * x

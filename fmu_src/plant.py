@@ -39,20 +39,8 @@ from .parameters import ArmParameters
 #: are implicit.
 METHODS = ("DOPRI5", "RADAU5", "LSODA", "Radau", "BDF", "DOP853", "RK45")
 
-# Dormand-Prince 5(4) tableau (Hairer, Norsett, Wanner, Solving ODEs I, table 5.2).
-_DP_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
-_DP_A = [np.array(row) for row in [
-    [],
-    [1 / 5],
-    [3 / 40, 9 / 40],
-    [44 / 45, -56 / 15, 32 / 9],
-    [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729],
-    [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
-    [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84],
-]]
-_DP_B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0])
-_DP_E = _DP_B - np.array([5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200,
-                          187 / 2100, 1 / 40])
+# Dormand-Prince 5(4) tableau: the one the compiled twin uses (fmu_src.compiled).
+_DP_C, _DP_A, _DP_B, _DP_E = _compiled.DP_C, _compiled.DP_A, _compiled.DP_B, _compiled.DP_E
 
 
 class IntegrationError(ArithmeticError):
@@ -309,7 +297,7 @@ class PlantSimulator:
             last = t + dt >= t_end - 1e-12 * max(1.0, abs(t_end))
             step = t_end - t if last else dt
             for s in range(1, 7):
-                k[s] = self.rhs(t + _DP_C[s] * step, y + step * (_DP_A[s] @ k[:s]), u)
+                k[s] = self.rhs(t + _DP_C[s] * step, y + step * (_DP_A[s, :s] @ k[:s]), u)
             y_new = y + step * (_DP_B @ k)
             scale = self.atol + self.rtol * np.maximum(np.abs(y), np.abs(y_new))
             with np.errstate(over="ignore", invalid="ignore"):  # an overflow is a rejected step
