@@ -20,9 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import checks as ck
 from harness.build import build_system
-from harness.coupling_study import tip_difference
+from harness.coupling_study import scheme_errors
 from harness.master import CoSimulationError, cosimulate
 from harness.scenarios import SCHEMES, energy_monitor, make_scenario, reference_run
 
@@ -63,17 +62,12 @@ def main(argv=None):
         for scheme in args.schemes.split(","):
             for h in (float(x) for x in args.steps.split(",")):
                 r, status, wall = run_scheme(sc, scheme, h, Path(tmp))
-                grid = np.round(r["time"] / 1e-3).astype(int)
-                ok = status == "ok"
-                refs = ref[np.clip(grid, 0, ref.size - 1)]
-                phi = math.degrees(float(np.max(np.abs(r["plant.phi[1,1]"]))))
-                tip = tip_difference(r, refs)
-                created = ck.coupling_energy(r)
-                crossed = ck.interface_throughput(r)
-                po = float(np.min(ck.passivity_observer(r)))
-                print(f"| {scheme} | {h:g} | {status} | {phi / phi_ref - 1:+.2e}{'' if ok else ' (partial)'} | "
-                      f"{tip:.2e} | {abs(created[-1]) / crossed if crossed else float('nan'):.2e} | {po:.3g} | "
-                      f"{wall:.1f} | {wall / float(r['time'][-1]):.2f} |", flush=True)
+                e = scheme_errors(r, ref)
+                simulated = float(r["time"][-1])
+                print(f"| {scheme} | {h:g} | {status} | {e['phi11_error']:+.2e}{'' if status == 'ok' else ' (partial)'} | "
+                      f"{e['tip_distance_m']:.2e} | {e['coupling_energy_over_crossed']:.2e} | "
+                      f"{e['passivity'].value:.3g} | {wall:.1f} | "
+                      f"{wall / simulated if simulated > 0 else float('inf'):.2f} |", flush=True)
 
 
 if __name__ == "__main__":

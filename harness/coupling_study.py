@@ -22,6 +22,24 @@ def tip_difference(result, reference) -> float:
     return worst
 
 
+def scheme_errors(result, reference, grid_step: float = DEFAULT_OUTPUT_INTERVAL) -> dict:
+    """How a co-simulation ``result`` compares with the monolithic ``reference`` (recorded every
+    ``grid_step`` s): ``{"phi11_error"`` (relative error of max |phi_11|), ``"tip_distance_m"``,
+    ``"coupling_energy_over_crossed"`` (final coupling energy over the interface throughput),
+    ``"crossed_J"``, ``"passivity"`` (the :func:`harness.checks.check_cosim_passivity` verdict)``}``.
+    """
+    from . import checks as ck
+
+    grid = np.clip(np.round(result["time"] / grid_step).astype(int), 0, reference.size - 1)
+    phi_ref = float(np.max(np.abs(reference["plant.phi[1,1]"])))
+    crossed = ck.interface_throughput(result)
+    created = abs(float(ck.coupling_energy(result)[-1]))
+    return {"phi11_error": float(np.max(np.abs(result["plant.phi[1,1]"]))) / phi_ref - 1,
+            "tip_distance_m": tip_difference(result, reference[grid]),
+            "coupling_energy_over_crossed": created / crossed if crossed > 0 else float("inf"),
+            "crossed_J": crossed, "passivity": ck.check_cosim_passivity(result)}
+
+
 def coupling_study(scenario: str, steps, couplings=("gauss-seidel", "jacobi"), ssp=None, build_dir=None,
                    stop_time=None, progress=None, **overrides) -> dict:
     """Run ``scenario`` at each step with each coupling and measure it against the reference.

@@ -455,23 +455,18 @@ def _coupling_energy(futures, S, checks):
 def _schemes(futures, S, checks):
     """Every scheme against the monolithic reference (issue 6's table), its largest passive step,
     and the interface schemes against issue 6's criteria at 1e-3 s on both scenarios."""
-    from harness.coupling_study import tip_difference
+    from harness.coupling_study import scheme_errors
     from harness.scenarios import SCHEMES
 
     rows = []
     for (kind, name, scheme, h), fut in sorted(((k, f) for k, f in futures.items() if k[0] == "scheme"),
                                                key=lambda kf: (kf[0][1], list(SCHEMES).index(kf[0][2]), kf[0][3])):
-        ref = futures[("reference", name)].result()["result"]
-        phi_ref = float(np.max(np.abs(ref["plant.phi[1,1]"])))
         run = fut.result()
         r = run["result"]
         ok = run["status"] == "ok"
-        grid = np.clip(np.round(r["time"] / 1e-3).astype(int), 0, ref.size - 1)
-        phi_err = float(np.max(np.abs(r["plant.phi[1,1]"]))) / phi_ref - 1
-        tip = tip_difference(r, ref[grid])
-        crossed = ck.interface_throughput(r)
-        rel = float(abs(ck.coupling_energy(r)[-1]) / crossed) if crossed > 0 else float("inf")
-        po = ck.check_cosim_passivity(r)
+        e = scheme_errors(r, futures[("reference", name)].result()["result"])
+        phi_err, tip, rel, crossed, po = (e["phi11_error"], e["tip_distance_m"], e["coupling_energy_over_crossed"],
+                                          e["crossed_J"], e["passivity"])
         rows.append({"scenario": name, "scheme": scheme, "step_s": h, "status": run["status"][:120],
                      "passive": bool(ok and po.passed), "phi11_error": phi_err, "tip_distance_m": tip,
                      "coupling_energy_over_crossed": rel, "min_passivity_observer_J": po.value,
