@@ -150,12 +150,7 @@ def test_native_c_host_matches_the_python_host(plant_2x4, tmp_path):
     # Python packages (numpy, scipy) on PYTHONPATH.
     import site
 
-    # FLEXARM_COMPILED=0: the numpy integrators. With the numba kernels this host once
-    # crashed (SIGSEGV, 1 run in 3 on a fresh clone, not reproduced in 9 runs since) after
-    # printing its rows; until that is understood the native-host check runs without them
-    # (see the README, "known problems").
-    env = dict(os.environ, LD_PRELOAD=str(_libpython()), PYTHONPATH=os.pathsep.join(site.getsitepackages()),
-               FLEXARM_COMPILED="0")
+    env = dict(os.environ, LD_PRELOAD=str(_libpython()), PYTHONPATH=os.pathsep.join(site.getsitepackages()))
     res = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 0, res.stderr
     native = np.array([[float(x) for x in line.split(",")] for line in res.stdout.split()])

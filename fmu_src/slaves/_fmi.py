@@ -21,6 +21,8 @@ the message. Outputs stay finite throughout.
 """
 from __future__ import annotations
 
+import ctypes
+import sys
 import traceback
 from xml.etree.ElementTree import Element, SubElement
 
@@ -82,6 +84,32 @@ def keep_module_dict(module_globals: dict) -> None:
     _MODULE_DICT_REFS.append(module_globals)
 
 
+_UARRAY_PINNED: list = []
+
+
+def pin_scipy_uarray_error() -> None:
+    """Work around a use-after-free of scipy's ``_uarray`` at interpreter finalization.
+
+    A non-Python host that loads a pythonfmu FMU finalizes the embedded interpreter
+    at exit (pythonfmu's ``PyState`` worker calls ``Py_FinalizeEx``). There, the
+    final garbage collection frees ``scipy._lib._uarray._uarray`` (imported with
+    ``scipy.integrate``), whose module free function releases its exception type
+    ``BackendNotImplementedError`` while that type is still among the garbage being
+    cleared (valgrind: "Invalid read ... free'd by globals_free"; measured: SIGSEGV
+    "Garbage-collecting" at exit of the native C host in 3 to 10 runs in 100, with and
+    without the numba kernels, before and after this project's issue 6 changes). A
+    reference that is never released keeps the type alive through finalization, so
+    the collector does not free it at all (it is leaked at exit instead). Idempotent.
+    """
+    if _UARRAY_PINNED:
+        return
+    module = sys.modules.get("scipy._lib._uarray._uarray")
+    error = getattr(module, "BackendNotImplementedError", None)
+    if error is not None:
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(error))
+        _UARRAY_PINNED.append(True)
+
+
 class ModelSlave(Fmi2Slave):
     """Base of the flexarm slaves: array variables, units, guarded calls."""
 
@@ -90,6 +118,7 @@ class ModelSlave(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        pin_scipy_uarray_error()
         self._units: dict[str, str] = {}
         self._arrays: dict[str, np.ndarray] = {}
         self.failed_message: str | None = None
