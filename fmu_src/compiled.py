@@ -86,8 +86,10 @@ def input_data(inputs, n_links):
 
 @njit(cache=True, error_model="numpy")
 def _cholesky_solve(A, b):
-    """Solve ``A x = b`` in place for a symmetric positive definite ``A`` (lower Cholesky,
-    overwriting ``A``); ``b`` becomes ``x``. Returns False if ``A`` is not positive definite."""
+    """Solve ``A x = b`` in place for a symmetric positive definite ``A`` given by its lower
+    triangle (lower Cholesky, overwriting it, with the reciprocals of the pivots on the
+    diagonal: multiplications instead of divisions); ``b`` becomes ``x``. Returns False if
+    ``A`` is not positive definite."""
     n = A.shape[0]
     for j in range(n):
         d = A[j, j]
@@ -95,23 +97,23 @@ def _cholesky_solve(A, b):
             d -= A[j, k] * A[j, k]
         if not d > 0.0:  # also catches NaN
             return False
-        d = math.sqrt(d)
-        A[j, j] = d
+        inv = 1.0 / math.sqrt(d)
+        A[j, j] = inv
         for i in range(j + 1, n):
             s = A[i, j]
             for k in range(j):
                 s -= A[i, k] * A[j, k]
-            A[i, j] = s / d
+            A[i, j] = s * inv
     for i in range(n):  # L z = b
         s = b[i]
         for k in range(i):
             s -= A[i, k] * b[k]
-        b[i] = s / A[i, i]
+        b[i] = s * A[i, i]
     for i in range(n - 1, -1, -1):  # L^T x = z
         s = b[i]
         for k in range(i + 1, n):
             s -= A[k, i] * b[k]
-        b[i] = s / A[i, i]
+        b[i] = s * A[i, i]
     return True
 
 
@@ -239,14 +241,19 @@ def _rhs(t, y, out, md, u, ws):
                 fz = bar_length[m] * (c[m] * Fy - s[m] * Fx)
                 b[n + m] += fz
                 P_in += fz * dbeta[m]
-    # mass matrix in absolute angles and the velocity terms
-    Mz[:, :] = Mz_const
+    # mass matrix in absolute angles (lower triangle: all the Cholesky solve reads) and the
+    # velocity terms, with cos(b_m - b_k) symmetric and sin(b_m - b_k) antisymmetric
+    for r in range(nq):
+        for k in range(r + 1):
+            Mz[r, k] = Mz_const[r, k]
     for m in range(B):
-        for k in range(B):
+        Mz[n + m, n + m] += G[m, m]
+        for k in range(m):
             cosd = c[m] * c[k] + s[m] * s[k]
-            sind = s[m] * c[k] - c[m] * s[k]
+            gsind = G[m, k] * (s[m] * c[k] - c[m] * s[k])
             Mz[n + m, n + k] += G[m, k] * cosd
-            b[n + m] -= G[m, k] * sind * dbeta[k] * dbeta[k]
+            b[n + m] -= gsind * dbeta[k] * dbeta[k]
+            b[n + k] += gsind * dbeta[m] * dbeta[m]
     if not _cholesky_solve(Mz, b):
         return False
     for r in range(nq):
