@@ -428,11 +428,59 @@ def _lu_solve(LU, piv, b):
 
 
 @njit(cache=True, error_model="numpy")
-def _block_solve(LU, piv, J, n_dyn, m, b):
-    """Solve ``(m I - J) x = b`` in place, with ``LU`` the factors of its leading
-    ``n_dyn`` block. The ledger columns of ``J`` are zero, so the system is block lower
-    triangular: the dynamic states first, then the work integrals by substitution."""
-    _lu_solve(LU, piv, b[:n_dyn])
+def _reduced_matrix(J, nq, n_dyn, m, A):
+    """Fill ``A`` (nq + n_links square) with the Newton matrix ``m I - J`` reduced by its
+    kinematic rows. The state is ``[q, dq, tau_f]`` and ``dq/dt = dq`` exactly, so the rows
+    of ``q`` are ``m x_q - x_v = b_q``: eliminating ``x_v = m x_q - b_q`` leaves
+
+        [m^2 I - m J_vv - J_vq    -J_vt  ] [x_q]   [b_v + (m I - J_vv) b_q]
+        [-(J_tq + m J_tv)      m I - J_tt] [x_t] = [b_t - J_tv b_q        ]
+
+    a system of ``nq + n_links`` unknowns instead of ``2 nq + n_links`` (about a tenth of the
+    factorization's work), and one that uses the kinematic rows exactly (Hairer and
+    Wanner's treatment of second-order systems in RADAU5). ``m`` is real or complex,
+    as ``A``."""
+    n = n_dyn - 2 * nq
+    for i in range(nq):
+        r = nq + i
+        for j in range(nq):
+            A[i, j] = -m * J[r, nq + j] - J[r, j]
+        A[i, i] += m * m
+        for k in range(n):
+            A[i, nq + k] = -J[r, 2 * nq + k]
+    for k in range(n):
+        r = 2 * nq + k
+        for j in range(nq):
+            A[nq + k, j] = -(J[r, j] + m * J[r, nq + j])
+        for l in range(n):
+            A[nq + k, nq + l] = -J[r, 2 * nq + l]
+        A[nq + k, nq + k] += m
+
+
+@njit(cache=True, error_model="numpy")
+def _block_solve(LU, piv, J, nq, n_dyn, m, b):
+    """Solve ``(m I - J) x = b`` in place, with ``LU`` the factors of
+    :func:`_reduced_matrix`'s ``A``. The ledger columns of ``J`` are zero, so the system is
+    block lower triangular: the dynamic states first, then the work integrals by
+    substitution."""
+    # the reduced right-hand side, in place of [b_v, b_t] (b_q is still needed after)
+    for i in range(nq):
+        r = nq + i
+        acc_ = b[r] + m * b[i]
+        for j in range(nq):
+            acc_ -= J[r, nq + j] * b[j]
+        b[r] = acc_
+    for k in range(n_dyn - 2 * nq):
+        r = 2 * nq + k
+        acc_ = b[r]
+        for j in range(nq):
+            acc_ -= J[r, nq + j] * b[j]
+        b[r] = acc_
+    _lu_solve(LU, piv, b[nq:n_dyn])  # -> [x_q, x_t]
+    for i in range(nq):
+        x_q = b[nq + i]
+        b[nq + i] = m * x_q - b[i]
+        b[i] = x_q
     for w in range(n_dyn, b.size):
         acc_ = b[w]
         for j in range(n_dyn):
@@ -464,6 +512,7 @@ def _collocation(t, y, hs, Z, scale, tol, LUr, pr, LUc, pc, J, n_dyn, md, u, ws,
     """Simplified Newton on the collocation system from the guess in ``Z`` (3, ny), which
     holds the solution on return. Returns ``(converged, iterations, rate)`` (rate < 0: none)."""
     ny = y.size
+    nq = md[2].shape[0]
     m_real = _MU_REAL / hs
     m_complex = _MU_COMPLEX / hs
     for i in range(3):
@@ -485,8 +534,8 @@ def _collocation(t, y, hs, Z, scale, tol, LUr, pr, LUc, pc, J, n_dyn, md, u, ws,
             fr[j] = _RTI[0, 0] * F[0, j] + _RTI[0, 1] * F[1, j] + _RTI[0, 2] * F[2, j] - m_real * W[0, j]
             fc[j] = (_RTI_COMPLEX[0] * F[0, j] + _RTI_COMPLEX[1] * F[1, j] + _RTI_COMPLEX[2] * F[2, j]
                      - m_complex * (W[1, j] + 1j * W[2, j]))
-        _block_solve(LUr, pr, J, n_dyn, m_real, fr)
-        _block_solve(LUc, pc, J, n_dyn, m_complex, fc)
+        _block_solve(LUr, pr, J, nq, n_dyn, m_real, fr)
+        _block_solve(LUc, pc, J, nq, n_dyn, m_complex, fc)
         s2 = 0.0
         for j in range(ny):
             a = fr[j] / scale[j]
@@ -562,10 +611,11 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats):
             return NOT_POSITIVE_DEFINITE, y0.copy(), dt, t
         jac_state[0] = 1
         current_jac = True
-    LUr = np.empty((n_dyn, n_dyn))
-    LUc = np.empty((n_dyn, n_dyn), dtype=np.complex128)
-    pr = np.empty(n_dyn, dtype=np.int64)
-    pc = np.empty(n_dyn, dtype=np.int64)
+    n_red = nq + n  # the Newton systems reduced by the kinematic rows (_reduced_matrix)
+    LUr = np.empty((n_red, n_red))
+    LUc = np.empty((n_red, n_red), dtype=np.complex128)
+    pr = np.empty(n_red, dtype=np.int64)
+    pc = np.empty(n_red, dtype=np.int64)
     lu_h = -1.0  # the step the factors were made for (< 0: none)
     Z = np.zeros((3, ny))
     F = np.empty((3, ny))
@@ -608,12 +658,8 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats):
             converged = False
             while True:
                 if lu_h != hs:
-                    for i in range(n_dyn):
-                        for j in range(n_dyn):
-                            LUr[i, j] = -J[i, j]
-                            LUc[i, j] = -J[i, j]
-                        LUr[i, i] += _MU_REAL / hs
-                        LUc[i, i] += _MU_COMPLEX / hs
+                    _reduced_matrix(J, nq, n_dyn, _MU_REAL / hs, LUr)
+                    _reduced_matrix(J, nq, n_dyn, _MU_COMPLEX / hs, LUc)
                     stats[4] += 1
                     if not (_lu_factor(LUr, pr) and _lu_factor(LUc, pc)):
                         lu_h = -1.0
@@ -637,7 +683,7 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats):
                 ze = (Z[0, j] * _RE[0] + Z[1, j] * _RE[1] + Z[2, j] * _RE[2]) / hs
                 fr[j] = f[j] + ze
                 ftmp[j] = ze
-            _block_solve(LUr, pr, J, n_dyn, _MU_REAL / hs, fr)
+            _block_solve(LUr, pr, J, nq, n_dyn, _MU_REAL / hs, fr)
             err = _radau_error_norm(fr, y, Z, rtol, atol)
             safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
             if rejected and err > 1.0:
@@ -646,7 +692,7 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats):
                 if _rhs(t, ytmp, F[0], md, u, ws):
                     for j in range(ny):
                         fr[j] = F[0, j] + ftmp[j]
-                    _block_solve(LUr, pr, J, n_dyn, _MU_REAL / hs, fr)
+                    _block_solve(LUr, pr, J, nq, n_dyn, _MU_REAL / hs, fr)
                     err = _radau_error_norm(fr, y, Z, rtol, atol)
             if not math.isfinite(err):
                 err = math.inf
