@@ -62,6 +62,10 @@ def main(argv=None):
     ap.add_argument("--step", type=float, default=DEFAULT_STEP)
     ap.add_argument("--stop-time", type=float, default=2.0)
     ap.add_argument("--coupling", default="gauss-seidel")
+    ap.add_argument("--integrator", default=None,
+                    help="the plant FMU's step integrator (default: the scenario's, DOPRI5)")
+    ap.add_argument("--tolerance", type=float, default=None,
+                    help="the plant FMU's relative tolerance (default: the FMU's, 1e-8)")
     ap.add_argument("--repeat", type=int, default=2,
                     help="co-simulation runs (the first in a process also loads the compiled kernels)")
     args = ap.parse_args(argv)
@@ -74,6 +78,10 @@ def main(argv=None):
 
     with tempfile.TemporaryDirectory() as tmp:
         params = sc.fmu_parameters()
+        if args.integrator is not None:
+            params["plant"]["integrator"] = args.integrator
+        if args.tolerance is not None:
+            params["plant"]["tolerance"] = args.tolerance
         kind, base = SCHEMES[args.coupling]
         ssp = build_system(2, sc.n_segments, sc.discretization, tmp, plant_parameters=params["plant"],
                            controller_parameters=params["controller"], stop_time=sc.stop_time, kind=kind)["ssp"]
