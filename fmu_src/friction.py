@@ -39,8 +39,9 @@ def friction_dissipation(tau_f, dtheta, tau_S, tau_C, v_s, k_f):
 
 def friction_energy(tau_f, k_f):
     """Energy stored in the friction states (J), ``sum tau_f^2 / (2 k_f)`` over joints with ``k_f > 0``."""
-    on = k_f > 0
-    return float(np.sum(np.where(on, tau_f ** 2 / (2.0 * np.where(on, k_f, 1.0)), 0.0)))
+    # a scalar loop: it runs at every output, for a handful of joints
+    return float(sum(tf * tf / (2.0 * kf) for tf, kf in zip(np.ravel(tau_f).tolist(), np.ravel(k_f).tolist())
+                     if kf > 0))
 
 
 def friction_terms(tau_f, dtheta, tau_S, tau_C, v_s, k_f):

@@ -16,7 +16,7 @@ their own ledger is ``U_if(t) - U_if(0) = W_if_ref - W_if_damp - W_if_arm``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -41,6 +41,13 @@ METHODS = ("DOPRI5", "RADAU5", "LSODA", "Radau", "BDF", "DOP853", "RK45")
 
 # Dormand-Prince 5(4) tableau: the one the compiled twin uses (fmu_src.compiled).
 _DP_C, _DP_A, _DP_B, _DP_E = _compiled.DP_C, _compiled.DP_A, _compiled.DP_B, _compiled.DP_E
+
+
+def _floats(a) -> list:
+    """The values of a small array (or sequence, or scalar) as a flat list of Python floats."""
+    if type(a) is np.ndarray and a.dtype == np.float64:  # the common case, cheapest
+        return a.ravel().tolist()
+    return np.ravel(np.asarray(a, float)).tolist()
 
 
 class IntegrationError(ArithmeticError):
@@ -94,7 +101,8 @@ class InterfaceSprings:
         """These springs over the step ``[t, t + h]`` (s), with the anchor path starting
         where ``previous``'s is at ``t`` (the offset fades out by ``t + h``)."""
         offset = previous.anchor(t)[0] - self._sampled_path(t)[0]
-        return replace(self, offset=offset, t_offset=float(t), h_offset=float(h))
+        # the constructor, not dataclasses.replace: this runs every step, and replace costs more
+        return InterfaceSprings(self.K, self.C, self.t0, self.a0, self.v0, self.acc, offset, float(t), float(h))
 
     def to_dict(self) -> dict:
         """Plain lists and floats (JSON-ready, exact), for an FMU state."""
@@ -110,7 +118,7 @@ class InterfaceSprings:
                    d["t_offset"], d["h_offset"])
 
     def active(self) -> bool:
-        return bool(np.any(self.K != 0.0) or np.any(self.C != 0.0))
+        return bool(np.asarray(self.K).any() or np.asarray(self.C).any())
 
     def check_finite(self) -> None:
         for name, arr in (("K_if", self.K), ("C_if", self.C), ("x_if/y_if", self.a0), ("vx_if/vy_if", self.v0),
@@ -140,12 +148,13 @@ class PlantInputs:
         """Raise ``ValueError`` naming the first NaN/inf input (contract spelling)."""
         itf = self.interface
         # The common case in one sum: finite (a sum of finite values that overflows falls
-        # through to the checks below, which then pass).
-        total = float(np.sum(self.tau)) + float(np.sum(self.M)) + float(self.F_tip[0]) + float(self.F_tip[1])
+        # through to the checks below, which then pass). Summed as Python floats: for
+        # arrays this small that is several times cheaper than numpy reductions.
+        arrays = [self.tau, self.M, self.F_tip]
         if itf is not None:
-            total += (float(np.sum(itf.K)) + float(np.sum(itf.C)) + float(np.sum(itf.a0)) + float(np.sum(itf.v0))
-                      + float(np.sum(itf.acc)) + float(itf.t0))
-        if math.isfinite(total) and (itf is None or (np.min(itf.K) >= 0.0 and np.min(itf.C) >= 0.0)):
+            arrays += [itf.K, itf.C, itf.a0, itf.v0, itf.acc, [itf.t0]]
+        total = sum([sum(_floats(a)) for a in arrays])
+        if math.isfinite(total) and (itf is None or (min(_floats(itf.K)) >= 0.0 and min(_floats(itf.C)) >= 0.0)):
             return
         for name, arr in (("tau", self.tau), ("M", self.M)):
             a = np.asarray(arr, float)
@@ -341,7 +350,7 @@ class PlantSimulator:
         u = self.inputs
         itf = u.interface if u.interface is not None and u.interface.active() else None
         if itf is not None and previous is not None:
-            u = replace(u, interface=itf.continued_from(previous, self.t, h))
+            u = PlantInputs(u.tau, u.M, u.F_tip, itf.continued_from(previous, self.t, h))
         self._integrate(h, u)
         self.anchor_path = u.interface if itf is not None else None
 
@@ -433,7 +442,8 @@ class PlantSimulator:
             return 0.0
         pos = self.model.tip_positions(self.q) if tips is None else tips
         a, _ = itf.anchor(self.t)
-        return 0.5 * float(itf.K @ np.sum((pos - a) ** 2, axis=1))
+        d = pos - a
+        return 0.5 * float(itf.K @ (d * d).sum(axis=1))
 
     def ledger_residual(self) -> float:
         """``E(t) - E(0) - (W_in - W_damp - W_fric)`` (J); zero up to the tolerance."""

@@ -53,6 +53,14 @@ INTERFACE_INPUTS = {
 _STATE_OUTPUTS = ("theta", "dtheta", "phi", "dphi", "tau_f")
 
 
+
+def _pairs(x, y) -> np.ndarray:
+    """``(n, 2)`` array of the columns ``x``, ``y`` (each (n,))."""
+    out = np.empty((x.size, 2))
+    out[:, 0] = x
+    out[:, 1] = y
+    return out
+
 class FlexibleArmSlave(ModelSlave):
     """Planar arm of Hencky bar-chain links (Giorgio and Del Vescovo), exact nonlinear dynamics."""
 
@@ -129,11 +137,10 @@ class FlexibleArmSlave(ModelSlave):
     def _inputs(self) -> PlantInputs:
         v = self.value
         itf = None
-        if np.any(v("K_if") != 0.0) or np.any(v("C_if") != 0.0):
-            itf = InterfaceSprings(v("K_if").copy(), v("C_if").copy(), float(v("t_if")[()]),
-                                   np.column_stack([v("x_if"), v("y_if")]),
-                                   np.column_stack([v("vx_if"), v("vy_if")]),
-                                   np.column_stack([v("ax_if"), v("ay_if")]))
+        K, C = v("K_if"), v("C_if")
+        if K.any() or C.any():
+            itf = InterfaceSprings(K.copy(), C.copy(), float(v("t_if")[()]), _pairs(v("x_if"), v("y_if")),
+                                   _pairs(v("vx_if"), v("vy_if")), _pairs(v("ax_if"), v("ay_if")))
         return PlantInputs(v("tau").copy(), v("M").copy(),
                            np.array([float(v("F_tip_x")), float(v("F_tip_y"))]), itf)
 
@@ -180,14 +187,17 @@ class FlexibleArmSlave(ModelSlave):
             self.value("dphi")[...] = m.spring_angles(dq)
             self.value("tau_f")[...] = plant.tau_f
             return
-        # The interface springs' energy is taken with the anchors as set now (if they are valid:
-        # a refused step leaves the last good inputs in place, and the outputs stay finite).
-        inputs = self._inputs()
-        try:
-            inputs.check_finite()
-            self.plant.inputs = inputs
-        except ValueError:
-            pass
+        # Before the first step the interface springs' energy is taken with the anchors as set
+        # now (if they are valid: a refused step leaves the last good inputs in place, and the
+        # outputs stay finite); after it, with the anchor path the last step ended on, which
+        # the inputs set since do not change (PlantSimulator.interface_energy).
+        if self.plant.anchor_path is None:
+            inputs = self._inputs()
+            try:
+                inputs.check_finite()
+                self.plant.inputs = inputs
+            except ValueError:
+                pass
         out = self.plant.outputs()
         for name in PLANT_OUTPUTS:
             if name not in _STATE_OUTPUTS:
