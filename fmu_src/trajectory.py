@@ -24,6 +24,7 @@ path uses the exactly computed reach deficit ``(L1 + L2)^2 - |p|^2``.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -195,6 +196,19 @@ def rigid_joint_points(theta, L):
     return np.cumsum(steps, axis=0)
 
 
+@functools.lru_cache(maxsize=64)
+def _path_in_reach(kind: int, L1: float, L2: float, u0: float, amplitude: float) -> bool:
+    """Whether the path stays inside the reachable annulus of the two links (checked at 721
+    points). Cached: a controller FMU builds its trajectory at instantiation and again at
+    every initialization, and the check is the costliest part of it."""
+    path = straight_path if kind == STRAIGHT else loop_path
+    for u in np.linspace(u0, u0 + amplitude, 721):
+        p, _, d = path(u, L1, L2)
+        if d < -1e-12 or (L1 - L2) ** 2 > p @ p + 1e-12:
+            return False
+    return True
+
+
 @dataclass
 class Trajectory:
     """Desired positions and velocities of every link tip.
@@ -241,14 +255,9 @@ class Trajectory:
             self.u0, self.amplitude = 0.0, straight_amplitude(*self.L)
         elif self.kind == LOOP:
             self.u0, self.amplitude = 1.5 * np.pi, 2.0 * np.pi
-        if self.kind != HOLD:
-            # The path must stay inside the reachable annulus of the two links.
-            path = straight_path if self.kind == STRAIGHT else loop_path
-            for u in np.linspace(self.u0, self.u0 + self.amplitude, 721):
-                p, _, d = path(u, *self.L)
-                if d < -1e-12 or (self.L[0] - self.L[1]) ** 2 > p @ p + 1e-12:
-                    raise ParameterError("L", tuple(float(x) for x in self.L),
-                                         f"the {TRAJECTORIES[self.kind]} path leaves the reach of the links")
+        if self.kind != HOLD and not _path_in_reach(self.kind, self._L1, self._L2, self.u0, self.amplitude):
+            raise ParameterError("L", tuple(float(x) for x in self.L),
+                                 f"the {TRAJECTORIES[self.kind]} path leaves the reach of the links")
 
     def end_effector(self, t):
         """Desired end-effector point (m) and velocity (m/s) at ``t`` (s), plus the reach deficit."""
