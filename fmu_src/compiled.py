@@ -742,6 +742,93 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats):
 
 
 @njit(cache=True, error_model="numpy")
+def control_forces(md, theta, dtheta, phi, dphi, x_des, v_des, Kc, Cc, Q, M, f):
+    """The virtual spring-damper law (``EnergyController.generalized_forces``) in one pass.
+
+    From the measured joint and spring angles and rates (``theta``, ``dtheta`` (n_links,);
+    ``phi``, ``dphi`` (n_links * n_segments,), rad, rad/s) and the desired tips ``x_des``,
+    ``v_des`` (n_links, 2) m, m/s: fills the generalized forces ``Q`` (n_q,) N m, the lumped
+    moments ``M`` (n_links * n_segments,) N m and the tip forces ``f`` (n_links, 2) N, and
+    returns ``(U_c, P_plant, P_ref, P_cdamp)`` (J, W, W, W)."""
+    (n, N, T, T_inv, DTz, Ez, DPhi, spring_b, spring_c, G, Mz_const, lS, bar_length, tip_last,
+     gravity, tau_S, tau_C, v_s, k_f) = md
+    nq = T.shape[0]
+    B = nq - n
+    q = np.empty(nq)
+    dq = np.empty(nq)
+    for i in range(n):  # q = [theta, Phi], Phi_ij = sum_{k<=j} phi_ik (ArmModel.coordinates_from)
+        q[i] = theta[i]
+        dq[i] = dtheta[i]
+        a = 0.0
+        da = 0.0
+        for j in range(N):
+            a += phi[i * N + j]
+            da += dphi[i * N + j]
+            q[n + i * N + j] = a
+            dq[n + i * N + j] = da
+    c = np.empty(B)
+    s = np.empty(B)
+    dbeta = np.empty(B)
+    for m in range(B):
+        z = 0.0
+        dz = 0.0
+        for k in range(nq):
+            z += T[n + m, k] * q[k]
+            dz += T[n + m, k] * dq[k]
+        c[m] = math.cos(z)
+        s[m] = math.sin(z)
+        dbeta[m] = dz
+    U_c = 0.0
+    P_plant = 0.0
+    P_ref = 0.0
+    P_cdamp = 0.0
+    px = 0.0
+    py = 0.0
+    vx = 0.0
+    vy = 0.0
+    m = 0
+    for i in range(n):  # tips, as ArmModel.tip_states
+        while m <= tip_last[i]:
+            lc = bar_length[m] * c[m]
+            ls = bar_length[m] * s[m]
+            px += lc
+            py += ls
+            vx -= ls * dbeta[m]
+            vy += lc * dbeta[m]
+            m += 1
+        ex = px - x_des[i, 0]
+        ey = py - x_des[i, 1]
+        rx = vx - v_des[i, 0]
+        ry = vy - v_des[i, 1]
+        f[i, 0] = -Kc[i] * ex - Cc[i] * rx
+        f[i, 1] = -Kc[i] * ey - Cc[i] * ry
+        U_c += 0.5 * Kc[i] * (ex * ex + ey * ey)
+        P_plant += f[i, 0] * vx + f[i, 1] * vy
+        P_ref += f[i, 0] * v_des[i, 0] + f[i, 1] * v_des[i, 1]
+        P_cdamp += Cc[i] * (rx * rx + ry * ry)
+    # bar m of link i feels the forces on every tip outboard of it; Q = T^T Qz
+    Qz = np.zeros(nq)
+    Fx = 0.0
+    Fy = 0.0
+    for i in range(n - 1, -1, -1):
+        Fx += f[i, 0]
+        Fy += f[i, 1]
+        for m in range(i * N, (i + 1) * N):
+            Qz[n + m] = bar_length[m] * (c[m] * Fy - s[m] * Fx)
+    for k in range(nq):
+        acc_ = 0.0
+        for r in range(nq):
+            acc_ += T[r, k] * Qz[r]
+        Q[k] = acc_
+    for i in range(n):  # M_ij = sum_{k>=j} Q_Phi_ik
+        acc_ = 0.0
+        for j in range(N - 1, -1, -1):
+            acc_ += Q[n + i * N + j]
+            M[i * N + j] = acc_
+    return U_c, P_plant, P_ref, P_cdamp
+
+
+@njit(cache=True, error_model="numpy")
 def ledger_terms(y, md, tips):
     """``(E_kin, E_el, E_grav)`` (J) at the state ``y``, and the link tips (m) into ``tips``
     (n_links, 2): ``ArmModel.kinetic_energy``, ``elastic_energy``, ``gravity_energy`` and

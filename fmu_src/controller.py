@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import compiled as _compiled
 from .model import ArmModel
 from .parameters import ParameterError
 from .trajectory import Trajectory
@@ -61,9 +62,13 @@ class EnergyController:
         Virtual stiffness (N/m, > 0) and damping (N s/m, >= 0) per link tip.
     trajectory : Trajectory
         Desired tip motions.
+    compiled : bool, optional
+        Evaluate :meth:`actions` with the numba kernel
+        :func:`fmu_src.compiled.control_forces` (default: whenever it is available) or
+        with numpy (``False``); both give the same result to round-off.
     """
 
-    def __init__(self, model: ArmModel, Kc, Cc, trajectory: Trajectory):
+    def __init__(self, model: ArmModel, Kc, Cc, trajectory: Trajectory, compiled: bool | None = None):
         n = model.n_links
         self.model = model
         self.Kc = self._check("Kc", Kc, n, strict=True)
@@ -71,6 +76,10 @@ class EnergyController:
         if trajectory.L.shape != (n,) or not np.allclose(trajectory.L, model.params.L, rtol=1e-12):
             raise ParameterError("L", tuple(trajectory.L), "trajectory and arm link lengths differ")
         self.trajectory = trajectory
+        self.compiled = _compiled.AVAILABLE if compiled is None else bool(compiled)
+        if self.compiled and not _compiled.AVAILABLE:
+            raise ValueError("invalid parameter compiled = True: numba is not available")
+        self._md = _compiled.model_data(model, model.params) if self.compiled else None
 
     @staticmethod
     def _check(name, value, n, strict):
@@ -120,6 +129,21 @@ class EnergyController:
         (n_links, n_segments) rad, rad/s; ``t`` s.
         """
         m = self.model
-        q = m.coordinates_from(theta, phi)
-        dq = m.coordinates_from(dtheta, dphi)
-        return self.generalized_forces(q, dq, t)[1]
+        if self._md is None:
+            q = m.coordinates_from(theta, phi)
+            dq = m.coordinates_from(dtheta, dphi)
+            return self.generalized_forces(q, dq, t)[1]
+        # the same law in one compiled pass (the controller FMU evaluates it every step)
+        n, N = m.n_links, m.n_segments
+        x_des, v_des = self.trajectory.desired(t)
+        Q, M, f = np.empty(m.n_q), np.empty(n * N), np.empty((n, 2))
+        U_c, P_plant, P_ref, P_cdamp = _compiled.control_forces(
+            self._md, _flat(theta), _flat(dtheta), _flat(phi), _flat(dphi), x_des, v_des,
+            self.Kc, self.Cc, Q, M, f)
+        return ControlActions(tau=Q[:n].copy(), M=M.reshape(n, N), force=f, x_des=x_des, v_des=v_des,
+                              U_c=U_c, P_plant=P_plant, P_ref=P_ref, P_cdamp=P_cdamp)
+
+
+def _flat(a) -> np.ndarray:
+    """``a`` as a contiguous float64 vector (a view when it already is one)."""
+    return np.ascontiguousarray(a, dtype=float).reshape(-1)

@@ -166,3 +166,36 @@ def test_compiled_ledger_terms_equal_the_models(n, N, disc):
         assert E_el == pytest.approx(m.elastic_energy(q), rel=1e-12)
         assert E_grav == pytest.approx(m.gravity_energy(q), rel=1e-12, abs=1e-12)
         np.testing.assert_allclose(tips, m.tip_positions(q), rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("n, N, disc", [(2, 4, "paper"), (2, 7, "second-order"), (1, 3, "paper")])
+def test_compiled_control_law_equals_the_numpy_law(n, N, disc):
+    from fmu_src.controller import EnergyController
+    from fmu_src.model import ArmModel
+    from fmu_src.trajectory import Trajectory
+
+    p = ArmParameters(n_links=n, n_segments=N, discretization=disc)
+    kind = 1 if n == 2 else 0  # the paths of eqs. 18-19 need two links; one link holds a pose
+    traj = Trajectory(kind, p.L, T_task=2.0, elbow=-1)
+    Kc, Cc = [4e5, 2.5e5][:n], [1e3, 30.0][:n]
+    fast = EnergyController(ArmModel(p), Kc, Cc, traj, compiled=True)
+    slow = EnergyController(ArmModel(p), Kc, Cc, traj, compiled=False)
+    rng = np.random.default_rng(3 * n + N)
+    for t in (0.0, 0.41, 1.3):
+        theta, dtheta = rng.normal(scale=0.5, size=n), rng.normal(size=n)
+        phi, dphi = rng.normal(scale=0.05, size=(n, N)), rng.normal(scale=0.5, size=(n, N))
+        a, b = fast.actions(theta, dtheta, phi, dphi, t), slow.actions(theta, dtheta, phi, dphi, t)
+        for name in ("tau", "M", "force", "x_des", "v_des"):
+            ref = np.asarray(getattr(b, name))
+            np.testing.assert_allclose(getattr(a, name), ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+        for name in ("U_c", "P_plant", "P_ref", "P_cdamp"):
+            assert getattr(a, name) == pytest.approx(getattr(b, name), rel=1e-11, abs=1e-9)
+        # and the generalized forces are minus the gradients of U and D (central differences)
+        m = fast.model
+        q, zq = m.coordinates_from(theta, phi), np.zeros(m.n_q)
+        steps = 1e-7 * np.eye(m.n_q)
+        grad = np.array([(fast.potential(q + e, t) - fast.potential(q - e, t)
+                          + fast.dissipation(q, e, t) - fast.dissipation(q, -e, t)) / 2e-7 for e in steps])
+        still = fast.actions(theta, 0 * dtheta, phi, 0 * dphi, t)  # at rest: dD/d(dq) from v_des alone
+        Q_phi = np.diff(-np.c_[still.M, np.zeros(n)], axis=1).ravel()  # M_ij = sum_{k>=j} Q_Phi_ik
+        np.testing.assert_allclose(np.r_[still.tau, Q_phi], -grad, rtol=1e-5, atol=1e-6 * np.abs(grad).max())
