@@ -12,11 +12,16 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract, read_model_description
+from fmpy import extract, platform, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
 _STATUS = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
+
+
+def _for_this_platform(name: str) -> bool:
+    """Whether an FMU archive member is needed here: all but other platforms' binaries."""
+    return not name.startswith("binaries/") or name.startswith(f"binaries/{platform}/")
 
 
 class FMUError(RuntimeError):
@@ -50,7 +55,9 @@ class FMUInstance:
         self.name = name
         self.md = read_model_description(str(self.path))
         self._own_dir = unzip_dir is None
-        self.unzip_dir = extract(str(self.path), unzipdir=None if unzip_dir is None else str(unzip_dir))
+        # this platform's binaries only: the others are never loaded here
+        self.unzip_dir = extract(str(self.path), unzipdir=None if unzip_dir is None else str(unzip_dir),
+                                 include=_for_this_platform)
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.vr = {n: v.valueReference for n, v in self.variables.items()}
         self.log: list[str] = []
