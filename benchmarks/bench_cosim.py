@@ -2,9 +2,9 @@
 
 Prints the wall time of the paper's straight scenario (2 s) co-simulated
 through the two FMUs (fmpy master, Gauss-Seidel, default step; ``--repeat``
-runs, the first of which also loads the compiled kernels), end to end: the
-FMUs extracted and instantiated, the run, and the energy checks (passivity
-observer, coupling energy). Also the same task integrated as one ODE (the
+runs, the first of which also loads the compiled kernels; the heap is
+collected before each), end to end: the FMUs extracted and instantiated, the
+run, and the energy checks (passivity observer, coupling energy). Also the same task integrated as one ODE (the
 monolithic reference), their ratio, the real-time factor, and the cost of one
 macro step (last run) split into
 
@@ -20,6 +20,7 @@ macro step (last run) split into
 from __future__ import annotations
 
 import argparse
+import gc
 import tempfile
 import time
 
@@ -91,6 +92,10 @@ def main(argv=None):
             t_plant = _Timer(PlantSimulator, "advance")
             t_ctrl = _Timer(EnergyController, "actions")
             try:
+                # Each run starts from a collected heap, as a fresh process would: otherwise the
+                # garbage of earlier runs triggers a full collection (about 40 ms here, with
+                # numba loaded) inside whichever run happens to cross the threshold.
+                gc.collect()
                 t0 = time.perf_counter()
                 result = cosimulate(ssp, args.stop_time, args.step, coupling=base,
                                     output_interval=max(1e-3, args.step), monitor=energy_monitor(Kc=sc.Kc),
