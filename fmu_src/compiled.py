@@ -1,8 +1,10 @@
-"""The plant's right-hand side and its DOPRI5 step integrator, compiled with numba.
+"""The plant's right-hand side, its DOPRI5 and RADAU5 step integrators, its ledger terms
+and the controller's law, compiled with numba.
 
 Why: a communication step of the interface system (issue 6) is integrated with
-hundreds of right-hand sides (the joint friction of eq. 12 is stiff while a joint
-slides: its rate ``-k_f |dtheta| / tau_L`` reaches 1e4 1/s), and in numpy each
+hundreds of right-hand sides (about 340 per 1e-2 s at tolerance 1e-8: the chain's
+highest modes set the step, and while a joint slides so does its friction state,
+eq. 12, which relaxes at ``k_f |dtheta| / tau_L``, up to 3e4 1/s), and in numpy each
 one costs tens of microseconds of call overhead for a 10 x 10 system. Here the
 same equations are plain loops, compiled once (``cache=True`` keeps the machine
 code in ``__pycache__``), and a whole communication step is one call.

@@ -29,9 +29,10 @@ from .parameters import ArmParameters
 #: Integration methods offered. ``DOPRI5`` and ``RADAU5`` are the project's own,
 #: compiled (:mod:`fmu_src.compiled`), and carry their step size (RADAU5 also its
 #: Jacobian) from one communication step to the next: no restart cost.
-#: ``DOPRI5``, explicit Dormand-Prince 5(4), is for small communication steps;
-#: its step is bounded by stability (the sliding joints' friction states, rate
-#: up to ``k_f |dtheta| / tau_C``, about 2e4 1/s in the paper's scenarios).
+#: ``DOPRI5``, explicit Dormand-Prince 5(4), is what the scenarios use; at
+#: tolerances of 1e-7 and tighter its step is set by accuracy (the chain's highest
+#: modes), looser than that by stability (the sliding joints' friction states relax
+#: at up to ``k_f |dtheta| / tau_L``, about 3e4 1/s in the paper's scenarios).
 #: ``RADAU5``, implicit Radau IIA of order 5, L-stable, takes steps set by
 #: accuracy alone: the method for stiff chains, i.e. many segments (it needs numba).
 #: The others are scipy.integrate.solve_ivp methods, restarted at every step:
