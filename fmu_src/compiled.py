@@ -149,6 +149,24 @@ def _absolute_angles(T, y, z, dz):
 
 
 @njit(cache=True, error_model="numpy")
+def _tip_state(i, c, s, dbeta, bar_length, tip_last):
+    """``(x, y, vx, vy)`` (m, m/s) of the tip of link ``i`` from the bars' ``cos``, ``sin`` and
+    angular rates (``ArmModel.tip_states``)."""
+    px = 0.0
+    py = 0.0
+    vx = 0.0
+    vy = 0.0
+    for m in range(tip_last[i] + 1):
+        lc = bar_length[m] * c[m]
+        ls = bar_length[m] * s[m]
+        px += lc
+        py += ls
+        vx -= ls * dbeta[m]
+        vy += lc * dbeta[m]
+    return px, py, vx, vy
+
+
+@njit(cache=True, error_model="numpy")
 def rhs(t, y, out, md, u):
     """``out = dy/dt`` at ``(t, y)`` with held inputs ``u``; False if the mass matrix is not
     positive definite. Same equations as ``PlantSimulator.rhs``."""
@@ -212,17 +230,7 @@ def _rhs(t, y, out, md, u, ws):
         fade = 1.0 - (t - t_off) / h_off if h_off > 0.0 else 0.0  # InterfaceSprings.offset
         dfade = -1.0 / h_off if h_off > 0.0 else 0.0
         for i in range(n):
-            px = 0.0
-            py = 0.0
-            vx = 0.0
-            vy = 0.0
-            for m in range(tip_last[i] + 1):
-                lc = bar_length[m] * c[m]
-                ls = bar_length[m] * s[m]
-                px += lc
-                py += ls
-                vx -= ls * dbeta[m]
-                vy += lc * dbeta[m]
+            px, py, vx, vy = _tip_state(i, c, s, dbeta, bar_length, tip_last)
             ax = a0[i, 0] + v0[i, 0] * d + 0.5 * acc[i, 0] * d * d + off[i, 0] * fade
             ay = a0[i, 1] + v0[i, 1] * d + 0.5 * acc[i, 1] * d * d + off[i, 1] * fade
             dax = v0[i, 0] + acc[i, 0] * d + off[i, 0] * dfade
@@ -752,52 +760,31 @@ def control_forces(md, theta, dtheta, phi, dphi, x_des, v_des, Kc, Cc, Q, M, f):
     ``v_des`` (n_links, 2) m, m/s: fills the generalized forces ``Q`` (n_q,) N m, the lumped
     moments ``M`` (n_links * n_segments,) N m and the tip forces ``f`` (n_links, 2) N, and
     returns ``(U_c, P_plant, P_ref, P_cdamp)`` (J, W, W, W)."""
-    (n, N, T, T_inv, DTz, Ez, DPhi, spring_b, spring_c, G, Mz_const, lS, bar_length, tip_last,
-     gravity, tau_S, tau_C, v_s, k_f) = md
+    n, N, T, bar_length, tip_last = md[0], md[1], md[2], md[12], md[13]
     nq = T.shape[0]
-    B = nq - n
-    q = np.empty(nq)
-    dq = np.empty(nq)
-    for i in range(n):  # q = [theta, Phi], Phi_ij = sum_{k<=j} phi_ik (ArmModel.coordinates_from)
-        q[i] = theta[i]
-        dq[i] = dtheta[i]
+    qdq = np.empty(2 * nq)  # [q, dq], q = [theta, Phi], Phi_ij = sum_{k<=j} phi_ik (coordinates_from)
+    for i in range(n):
+        qdq[i] = theta[i]
+        qdq[nq + i] = dtheta[i]
         a = 0.0
         da = 0.0
         for j in range(N):
             a += phi[i * N + j]
             da += dphi[i * N + j]
-            q[n + i * N + j] = a
-            dq[n + i * N + j] = da
-    c = np.empty(B)
-    s = np.empty(B)
-    dbeta = np.empty(B)
-    for m in range(B):
-        z = 0.0
-        dz = 0.0
-        for k in range(nq):
-            z += T[n + m, k] * q[k]
-            dz += T[n + m, k] * dq[k]
-        c[m] = math.cos(z)
-        s[m] = math.sin(z)
-        dbeta[m] = dz
+            qdq[n + i * N + j] = a
+            qdq[nq + n + i * N + j] = da
+    z = np.empty(nq)
+    dz = np.empty(nq)
+    _absolute_angles(T, qdq, z, dz)
+    c = np.cos(z[n:])
+    s = np.sin(z[n:])
+    dbeta = dz[n:]
     U_c = 0.0
     P_plant = 0.0
     P_ref = 0.0
     P_cdamp = 0.0
-    px = 0.0
-    py = 0.0
-    vx = 0.0
-    vy = 0.0
-    m = 0
-    for i in range(n):  # tips, as ArmModel.tip_states
-        while m <= tip_last[i]:
-            lc = bar_length[m] * c[m]
-            ls = bar_length[m] * s[m]
-            px += lc
-            py += ls
-            vx -= ls * dbeta[m]
-            vy += lc * dbeta[m]
-            m += 1
+    for i in range(n):
+        px, py, vx, vy = _tip_state(i, c, s, dbeta, bar_length, tip_last)
         ex = px - x_des[i, 0]
         ey = py - x_des[i, 1]
         rx = vx - v_des[i, 0]

@@ -192,7 +192,7 @@ def test_compiled_control_law_equals_the_numpy_law(n, N, disc):
             assert getattr(a, name) == pytest.approx(getattr(b, name), rel=1e-11, abs=1e-9)
         # and the generalized forces are minus the gradients of U and D (central differences)
         m = fast.model
-        q, zq = m.coordinates_from(theta, phi), np.zeros(m.n_q)
+        q = m.coordinates_from(theta, phi)
         steps = 1e-7 * np.eye(m.n_q)
         grad = np.array([(fast.potential(q + e, t) - fast.potential(q - e, t)
                           + fast.dissipation(q, e, t) - fast.dissipation(q, -e, t)) / 2e-7 for e in steps])
