@@ -416,6 +416,11 @@ class PlantSimulator:
             return E_kin, E_el, E_grav, tips
         return m.kinetic_energy(q, self.dq), m.elastic_energy(q), m.gravity_energy(q), m.tip_positions(q)
 
+    def tips_and_ledger(self):
+        """``(tips (n_links, 2) m, energy_ledger())`` at the current state, in one pass."""
+        terms = self._energies_and_tips()
+        return terms[3], self.energy_ledger(terms)
+
     def energy_ledger(self, _terms=None) -> dict:
         """The contract's ledger at the current state (J)."""
         p = self.params
@@ -457,8 +462,7 @@ class PlantSimulator:
         m, p = self.model, self.params
         n = p.n_links
         q, dq = self.q, self.dq
-        terms = self._energies_and_tips()
-        tips = terms[3]
+        tips, ledger = self.tips_and_ledger()
         out = {
             "theta": q[:n].copy(),
             "dtheta": dq[:n].copy(),
@@ -468,5 +472,5 @@ class PlantSimulator:
             "y_tip": tips[:, 1],
             "tau_f": self.tau_f.copy(),
         }
-        out.update(self.energy_ledger(terms))
+        out.update(ledger)
         return out

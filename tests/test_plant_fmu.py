@@ -152,3 +152,42 @@ def test_batched_get_and_set_real_equal_one_variable_at_a_time(plant_2x4):
         np.testing.assert_array_equal(batched, single)
         assert batched[1] == 0.2 and batched[3] == pytest.approx(6.6667) and batched[8] == -0.1
         assert batched[0] > 0 and batched[7] > 0
+
+
+def test_every_output_equals_the_librarys_after_interface_steps(plant_2x4):
+    """Each contract output of the FMU, after steps with the interface springs and torques,
+    is what the model library's PlantSimulator (run alongside with the same inputs) reports."""
+    from fmu_src.parameters import ArmParameters
+    from fmu_src.plant import InterfaceSprings, PlantInputs, PlantSimulator
+
+    lib = PlantSimulator(ArmParameters(n_links=2, n_segments=4), rtol=1e-8, atol=1e-10, method="DOPRI5")
+    lib.reset(theta0=[0.3, -0.2])
+    rng = np.random.default_rng(5)
+    with FMUInstance(plant_2x4, "outputs") as fmu:
+        fmu.initialize({"theta0[1]": 0.3, "theta0[2]": -0.2, "integrator": "DOPRI5"})
+        outputs = [v.name for v in fmu.md.modelVariables if v.causality == "output"]
+        t = 0.0
+        for k in range(4):
+            tau, M = rng.normal(size=2), rng.normal(scale=0.1, size=(2, 4))
+            now = lib.outputs()
+            a0 = np.c_[now["x_tip"], now["y_tip"]] + rng.normal(scale=1e-3, size=(2, 2))  # anchors near the tips
+            itf = InterfaceSprings(np.array([4e5, 3e5]), np.array([10.0, 0.0]), t, a0,
+                                   rng.normal(scale=0.1, size=(2, 2)), rng.normal(size=(2, 2)))
+            values = {f"tau[{i + 1}]": tau[i] for i in range(2)}
+            values.update({f"M[{i + 1},{j + 1}]": M[i, j] for i in range(2) for j in range(4)})
+            for i in range(2):
+                values.update({f"K_if[{i + 1}]": itf.K[i], f"C_if[{i + 1}]": itf.C[i],
+                               f"x_if[{i + 1}]": a0[i, 0], f"y_if[{i + 1}]": a0[i, 1],
+                               f"vx_if[{i + 1}]": itf.v0[i, 0], f"vy_if[{i + 1}]": itf.v0[i, 1],
+                               f"ax_if[{i + 1}]": itf.acc[i, 0], f"ay_if[{i + 1}]": itf.acc[i, 1]})
+            values["t_if"] = t
+            fmu.set(values)
+            fmu.do_step(1e-3)
+            lib.advance(1e-3, PlantInputs(tau, M, np.zeros(2), itf))
+            t += 1e-3
+            got = dict(zip(outputs, fmu.get(outputs)))
+            for name, value in lib.outputs().items():
+                for idx in np.ndindex(np.shape(value)):
+                    key = name + ("" if not idx else "[" + ",".join(str(i + 1) for i in idx) + "]")
+                    assert got.pop(key) == pytest.approx(float(np.asarray(value)[idx]), rel=1e-9, abs=1e-12), key
+            assert not got, f"outputs the library does not report: {sorted(got)}"

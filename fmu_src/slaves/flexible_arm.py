@@ -198,7 +198,10 @@ class FlexibleArmSlave(ModelSlave):
                 self.plant.inputs = inputs
             except ValueError:
                 pass
-        out = self.plant.outputs()
-        for name in PLANT_OUTPUTS:
-            if name not in _STATE_OUTPUTS:
-                self.value(name)[...] = out[name]
+        # the non-state outputs only: the tips and the ledger (PlantSimulator.outputs has them all)
+        tips, ledger = self.plant.tips_and_ledger()
+        v = self.value
+        v("x_tip")[...] = tips[:, 0]
+        v("y_tip")[...] = tips[:, 1]
+        for name, value in ledger.items():
+            v(name)[...] = value
