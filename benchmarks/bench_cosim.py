@@ -4,9 +4,9 @@ Prints the wall time of the paper's straight scenario (2 s) co-simulated
 through the two FMUs (fmpy master, Gauss-Seidel, default step; ``--repeat``
 runs, the first of which also loads the compiled kernels; the heap is
 collected before each), end to end: the FMUs extracted and instantiated, the
-run, and the energy checks (passivity observer, coupling energy). Also the same task integrated as one ODE (the
-monolithic reference), their ratio, the real-time factor, and the cost of one
-macro step (last run) split into
+run, and the energy checks (passivity observer, coupling energy). Also the
+same task integrated as one ODE (the monolithic reference), their ratio, the
+real-time factor, and the cost of one macro step (last run) split into
 
 * plant integration: time inside ``PlantSimulator.advance`` (the library call
   the plant FMU's doStep makes);

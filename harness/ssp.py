@@ -114,7 +114,8 @@ def write_ssp(system: SystemDescription, path) -> Path:
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr("SystemStructure.ssd", xml)
         for fmu in dict.fromkeys(system.components.values()):
-            # stored, not deflated: an FMU is a zip archive already, and every run unpacks it
+            # stored, not deflated: every run unpacks the SSP, and inflating the FMUs cost more
+            # time there than the smaller file saves
             z.write(fmu, f"resources/{Path(fmu).name}", compress_type=zipfile.ZIP_STORED)
     return path
 

@@ -53,13 +53,13 @@ INTERFACE_INPUTS = {
 _STATE_OUTPUTS = ("theta", "dtheta", "phi", "dphi", "tau_f")
 
 
-
 def _pairs(x, y) -> np.ndarray:
     """``(n, 2)`` array of the columns ``x``, ``y`` (each (n,))."""
     out = np.empty((x.size, 2))
     out[:, 0] = x
     out[:, 1] = y
     return out
+
 
 class FlexibleArmSlave(ModelSlave):
     """Planar arm of Hencky bar-chain links (Giorgio and Del Vescovo), exact nonlinear dynamics."""
