@@ -21,14 +21,63 @@ the tuple made by :func:`input_data`; the state layout is the plant's
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 
 import numpy as np
 
+
 def _no_jit(*args, **kwargs):
     """Stands in for ``numba.njit``: the functions stay plain Python (and unused)."""
     return (lambda f: f) if not args or not callable(args[0]) else args[0]
+
+
+def cache_dir() -> str:
+    """Where the machine code of this module's kernels is kept: a folder named by the hash
+    of this file's content, under ``$NUMBA_CACHE_DIR`` if set, else the user's cache
+    (``$XDG_CACHE_HOME`` or ``~/.cache``) ``/flexarm/numba``.
+
+    numba keys its cache on the source file's path, and an FMU carries its own copy of
+    ``fmu_src`` that every host extracts to a new folder: each instantiation in a tool
+    that had not imported flexarm itself compiled the kernels again (measured: 1.4 s at
+    instantiation and 3.4 s at the first step for the plant, 1.7 s for the controller).
+    Keyed by content, every identical copy shares one cache."""
+    with open(__file__, "rb") as fh:
+        digest = hashlib.sha256(fh.read()).hexdigest()[:20]
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "flexarm", "numba")
+    return os.path.join(base, digest)
+
+
+def _use_content_addressed_cache(numba_caching) -> bool:
+    """Put :func:`cache_dir` first among numba's cache locators, for this file's functions
+    only. It uses numba's locator interface (``numba.core.caching``), which is not public:
+    if it is not there, or the folder is not writable, numba keeps its own locators."""
+    impl = getattr(numba_caching, "CacheImpl", None) or getattr(numba_caching, "_CacheImpl", None)
+    base = getattr(numba_caching, "_CacheLocator", None)
+    mixin = getattr(numba_caching, "_SourceFileBackedLocatorMixin", None)
+    if impl is None or base is None or mixin is None:
+        return False
+    this_file = os.path.abspath(__file__)
+    path = cache_dir()
+
+    class ContentAddressedLocator(mixin, base):
+        def __init__(self, py_func, py_file):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+
+        def get_cache_path(self):
+            return path
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if os.path.abspath(py_file) != this_file:
+                return None
+            return super().from_function(py_func, py_file)  # None if the folder is not writable
+
+    impl._locator_classes.insert(0, ContentAddressedLocator)
+    return True
 
 
 # numba is a dependency, but the model must still run where it cannot be imported;
@@ -41,6 +90,12 @@ if AVAILABLE:
         njit = numba.njit
     except ImportError:  # pragma: no cover - exercised only without numba
         AVAILABLE = False
+if AVAILABLE:
+    try:
+        from numba.core import caching as _numba_caching
+        _use_content_addressed_cache(_numba_caching)
+    except Exception:  # noqa: BLE001 - numba's own cache locations still work
+        pass
 
 #: Status codes of :func:`dopri5_advance`.
 OK, STEP_UNDERFLOW, NOT_POSITIVE_DEFINITE, NOT_FINITE = 0, 1, 2, 3

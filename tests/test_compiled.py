@@ -199,3 +199,40 @@ def test_compiled_control_law_equals_the_numpy_law(n, N, disc):
         still = fast.actions(theta, 0 * dtheta, phi, 0 * dphi, t)  # at rest: dD/d(dq) from v_des alone
         Q_phi = np.diff(-np.c_[still.M, np.zeros(n)], axis=1).ravel()  # M_ij = sum_{k>=j} Q_Phi_ik
         np.testing.assert_allclose(np.r_[still.tau, Q_phi], -grad, rtol=1e-5, atol=1e-6 * np.abs(grad).max())
+
+
+def test_identical_copies_of_the_kernels_share_one_cache(tmp_path):
+    """An FMU carries its own copy of fmu_src, extracted to a new folder by every host: the
+    kernels' machine code is cached by the module's content, so a second copy loads what
+    the first compiled instead of compiling again (numba alone keys on the file's path)."""
+    import shutil
+    import site
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = (
+        "import sys; import numpy as np\n"
+        "from fmu_src import compiled\n"
+        "assert compiled.__file__.startswith(sys.argv[1]), compiled.__file__\n"
+        "from fmu_src.parameters import ArmParameters\n"
+        "from fmu_src.model import ArmModel\n"
+        "p = ArmParameters(n_links=2, n_segments=3)\n"
+        "md = compiled.model_data(ArmModel(p), p)\n"
+        "compiled.ledger_terms(np.zeros(2 * 8 + 2 + 5), md, np.empty((2, 2)))\n"
+        "s = compiled.ledger_terms.stats\n"
+        "print(len(s.cache_hits), len(s.cache_misses))\n")
+    env = {"PATH": "/usr/bin:/bin", "NUMBA_CACHE_DIR": str(tmp_path / "cache"),
+           "PYTHONPATH": ""}
+    counts = []
+    for copy in ("first", "second"):
+        root = tmp_path / copy
+        shutil.copytree(Path(compiled.__file__).parent, root / "fmu_src",
+                        ignore=shutil.ignore_patterns("__pycache__"))
+        # -S: no site hooks, so the project's own install cannot shadow the copy
+        env["PYTHONPATH"] = str(root) + ":" + ":".join(site.getsitepackages())
+        out = subprocess.run([sys.executable, "-S", "-c", script, str(root)], env=env, cwd=root,
+                             capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        counts.append(tuple(int(x) for x in out.stdout.split()))
+    assert counts == [(0, 1), (1, 0)], counts  # (cache hits, compilations) per copy
