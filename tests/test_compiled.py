@@ -236,3 +236,41 @@ def test_identical_copies_of_the_kernels_share_one_cache(tmp_path):
         assert out.returncode == 0, out.stderr
         counts.append(tuple(int(x) for x in out.stdout.split()))
     assert counts == [(0, 1), (1, 0)], counts  # (cache hits, compilations) per copy
+
+
+@pytest.mark.parametrize("m", [3.7e3, 2.9e3 - 1.6e3j])
+def test_reduced_newton_solve_equals_the_full_system(m):
+    """RADAU5 solves ``(m I - J) x = b`` through the system reduced by the kinematic rows
+    (``dq/dt = dq``); with such a J (and zero ledger columns) it is the dense solve."""
+    n, nq = 3, 18  # 3 links x 5 segments
+    n_dyn, ny = 2 * nq + n, 2 * nq + n + 5
+    rng = np.random.default_rng(4)
+    J = np.zeros((ny, ny))
+    J[:nq, nq:2 * nq] = np.eye(nq)                               # dq/dt = dq, exactly
+    J[nq:n_dyn, :n_dyn] = rng.normal(scale=50.0, size=(nq + n, n_dyn))
+    J[n_dyn:, :n_dyn] = rng.normal(size=(5, n_dyn))             # the work integrals
+    dtype = complex if isinstance(m, complex) else float
+    b = rng.normal(size=ny).astype(dtype)
+    expected = np.linalg.solve(m * np.eye(ny) - J, b)
+    A = np.empty((nq + n, nq + n), dtype=dtype)
+    compiled._reduced_matrix(J, nq, n_dyn, m, A)
+    piv = np.empty(nq + n, dtype=np.int64)
+    assert compiled._lu_factor(A, piv)
+    x = b.copy()
+    compiled._block_solve(A, piv, J, nq, n_dyn, m, x)
+    np.testing.assert_allclose(x, expected, rtol=1e-10, atol=1e-12 * np.abs(expected).max())
+
+
+def test_radau5_matches_dop853_on_three_links_with_gravity():
+    p = ArmParameters(n_links=3, n_segments=5, discretization="second-order", gravity=9.81,
+                      k_f=[1000.0, 1000.0, 0.0])  # the last joint without friction
+    sim = PlantSimulator(p, rtol=1e-9, atol=1e-11, method="RADAU5")
+    sim.reset(theta0=[0.4, -0.5, 0.3], phi0=np.full((3, 5), 0.02), dtheta0=[1.0, -1.5, 0.5])
+    ref = PlantSimulator(p)
+    ref.reset(theta0=[0.4, -0.5, 0.3], phi0=np.full((3, 5), 0.02), dtheta0=[1.0, -1.5, 0.5])
+    u = PlantInputs(np.array([0.3, -0.1, 0.05]), np.full((3, 5), 0.02), np.zeros(2))
+    for _ in range(10):
+        sim.advance(1e-2, u)
+    sol = solve_ivp(lambda t, y: ref.rhs(t, y, u), (0.0, 0.1), ref.y, method="DOP853", rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(sim.y, sol.y[:, -1], atol=2e-7)
+    assert abs(sim.ledger_residual()) < 1e-7 * (abs(sim.energy_ledger()["W_in"]) + sim.energy_ledger()["W_damp"])
