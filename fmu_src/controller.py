@@ -104,11 +104,13 @@ class EnergyController:
         return 0.5 * float(self.Cc @ np.sum(v * v, axis=1))
 
     # --------------------------------------------------------------- actions
-    def generalized_forces(self, q, dq, t):
-        """``-dU/dq - dD/d(dq)`` (N m), shape (n_q,), and the :class:`ControlActions`."""
+    def generalized_forces(self, q, dq, t, desired=None):
+        """``-dU/dq - dD/d(dq)`` (N m), shape (n_q,), and the :class:`ControlActions`.
+
+        ``desired``: the trajectory's ``(x_des, v_des)`` at ``t`` if the caller has them."""
         m = self.model
         n, N = m.n_links, m.n_segments
-        x_des, v_des = self.trajectory.desired(t)
+        x_des, v_des = self.trajectory.desired(t) if desired is None else desired
         p, dp = m.tip_states(q, dq)
         e, v = p - x_des, dp - v_des
         f = -self.Kc[:, None] * e - self.Cc[:, None] * v
@@ -122,20 +124,21 @@ class EnergyController:
             P_cdamp=float(self.Cc @ np.sum(v * v, axis=1)))
         return Q, acts
 
-    def actions(self, theta, dtheta, phi, dphi, t) -> ControlActions:
+    def actions(self, theta, dtheta, phi, dphi, t, desired=None) -> ControlActions:
         """The control law from the measured joint and spring angles and rates.
 
         Shapes: ``theta``, ``dtheta`` (n_links,) rad, rad/s; ``phi``, ``dphi``
-        (n_links, n_segments) rad, rad/s; ``t`` s.
+        (n_links, n_segments) rad, rad/s; ``t`` s. ``desired``: the trajectory's
+        ``(x_des, v_des)`` at ``t`` (each (n_links, 2)) if the caller has them.
         """
         m = self.model
         if self._md is None:
             q = m.coordinates_from(theta, phi)
             dq = m.coordinates_from(dtheta, dphi)
-            return self.generalized_forces(q, dq, t)[1]
+            return self.generalized_forces(q, dq, t, desired)[1]
         # the same law in one compiled pass (the controller FMU evaluates it every step)
         n, N = m.n_links, m.n_segments
-        x_des, v_des = self.trajectory.desired(t)
+        x_des, v_des = self.trajectory.desired(t) if desired is None else desired
         Q, M, f = np.empty(m.n_q), np.empty(n * N), np.empty((n, 2))
         U_c, P_plant, P_ref, P_cdamp = _compiled.control_forces(
             self._md, _flat(theta), _flat(dtheta), _flat(phi), _flat(dphi), x_des, v_des,

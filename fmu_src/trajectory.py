@@ -272,23 +272,32 @@ class Trajectory:
         End effector: ``p'' = dp/du u'' + d^2p/du^2 u'^2``; intermediate joint
         from the rigid inverse kinematics, ``ddtheta = J^-1 (p'' - dJ/dt dtheta)``.
         """
+        return self.desired_state(t)[2]
+
+    def desired_state(self, t):
+        """Desired positions (m), velocities (m/s) and accelerations (m/s^2) of every link
+        tip at ``t`` (s), each shape (n_links, 2): :meth:`desired` and
+        :meth:`desired_acceleration` in one pass (the controller FMU needs all three at
+        every step)."""
         if self.kind == HOLD:
-            return np.zeros_like(self._hold_points)
+            return self._hold_points.copy(), np.zeros_like(self._hold_points), np.zeros_like(self._hold_points)
         u, du = motion_law(t, self.T_task, self.u0, self.amplitude)
         ddu = motion_law_acceleration(t, self.T_task, self.amplitude)
         path, curv = (straight_path, straight_path_curvature) if self.kind == STRAIGHT else (loop_path, loop_path_curvature)
-        p, dp_du, deficit = path(u, self._L1, self._L2)
-        v = dp_du * du
-        acc = dp_du * ddu + curv(u, self._L1, self._L2) * du * du
-        q, dq = two_link_ik(p, v, self._L1, self._L2, elbow=self.elbow, deficit=deficit)
         L1, L2 = self._L1, self._L2
+        p, dp_du, deficit = path(u, L1, L2)
+        v = dp_du * du
+        acc = dp_du * ddu + curv(u, L1, L2) * du * du
+        q, dq = two_link_ik(p, v, L1, L2, elbow=self.elbow, deficit=deficit)
         c1, s1 = math.cos(q[0]), math.sin(q[0])
         c12, s12 = math.cos(q[0] + q[1]), math.sin(q[0] + q[1])
         w1, w12 = dq[0], dq[0] + dq[1]
         Jdq = np.array([-L1 * c1 * w1 ** 2 - L2 * c12 * w12 ** 2, -L1 * s1 * w1 ** 2 - L2 * s12 * w12 ** 2])
         _, ddq = two_link_ik(p, acc - Jdq, L1, L2, elbow=self.elbow, deficit=deficit)
-        elbow = np.array([-L1 * s1 * ddq[0] - L1 * c1 * w1 ** 2, L1 * c1 * ddq[0] - L1 * s1 * w1 ** 2])
-        return np.array([elbow, acc])
+        x = np.array([[L1 * c1, L1 * s1], [p[0], p[1]]])
+        vd = np.array([[-L1 * s1 * dq[0], L1 * c1 * dq[0]], [v[0], v[1]]])
+        a = np.array([[-L1 * s1 * ddq[0] - L1 * c1 * w1 ** 2, L1 * c1 * ddq[0] - L1 * s1 * w1 ** 2], acc])
+        return x, vd, a
 
     def desired(self, t):
         """Desired tip of every link at time ``t`` (s).

@@ -132,7 +132,8 @@ class EnergyControllerSlave(ModelSlave):
             bad = np.argwhere(~np.isfinite(a))
             idx = ",".join(str(int(k) + 1) for k in bad[0])
             raise ValueError(f"input {name}[{idx}] = {float(a[tuple(bad[0])])!r} is not finite")
-        acts = self.law.actions(v("theta"), v("dtheta"), v("phi"), v("dphi"), t)
+        x_des, v_des, acc = self.law.trajectory.desired_state(t)
+        acts = self.law.actions(v("theta"), v("dtheta"), v("phi"), v("dphi"), t, desired=(x_des, v_des))
         if not (np.all(np.isfinite(acts.tau)) and np.all(np.isfinite(acts.M))):
             raise ArithmeticError("control law produced a non-finite action")
         v("tau")[...] = acts.tau
@@ -145,7 +146,6 @@ class EnergyControllerSlave(ModelSlave):
         v("P_cdamp")[...] = acts.P_cdamp
         v("vx_des")[...] = acts.v_des[:, 0]
         v("vy_des")[...] = acts.v_des[:, 1]
-        acc = self.law.trajectory.desired_acceleration(t)
         v("ax_des")[...] = acc[:, 0]
         v("ay_des")[...] = acc[:, 1]
         v("t_des")[...] = t
