@@ -10,7 +10,8 @@ real-time factor, and the cost of one macro step (last run) split into
 
 * plant integration: time inside ``PlantSimulator.advance`` (the library call
   the plant FMU's doStep makes);
-* controller: time inside ``EnergyController.actions`` (the controller FMU's law);
+* controller: time inside ``EnergyController.actions`` and ``Trajectory.desired_state``
+  (the controller FMU's law and its desired tips);
 * FMI overhead: what the FMUs' doStep calls cost beyond those two, plus the
   getReal/setReal exchange of the connections, plus recording.
 
@@ -25,8 +26,9 @@ import tempfile
 import time
 
 from fmu_src.controller import EnergyController
-from harness import checks as ck
 from fmu_src.plant import PlantSimulator
+from fmu_src.trajectory import Trajectory
+from harness import checks as ck
 from harness.build import build_system
 from harness.master import cosimulate
 from harness.scenarios import DEFAULT_STEP, SCHEMES, energy_monitor, make_scenario, reference_run
@@ -91,6 +93,7 @@ def main(argv=None):
             timings = {}
             t_plant = _Timer(PlantSimulator, "advance")
             t_ctrl = _Timer(EnergyController, "actions")
+            t_traj = _Timer(Trajectory, "desired_state")
             try:
                 # Each run starts from a collected heap, as a fresh process would: otherwise the
                 # garbage of earlier runs triggers a full collection (about 40 ms here, with
@@ -106,11 +109,12 @@ def main(argv=None):
             finally:
                 t_plant.restore()
                 t_ctrl.restore()
+                t_traj.restore()
         wall_fmu = walls[-1]
     if t_plant.calls < n_steps:
         raise SystemExit("the FMUs did not use this process's fmu_src: install the project "
                          "(pip install -e .) so the split can be measured")
-    plant_step, ctrl_step = t_plant.total / n_steps, t_ctrl.total / n_steps
+    plant_step, ctrl_step = t_plant.total / n_steps, (t_ctrl.total + t_traj.total) / n_steps
     per_step = wall_fmu / n_steps
     fmu_plant = timings["doStep plant"] / n_steps
     fmu_ctrl = timings["doStep controller"] / n_steps
@@ -131,7 +135,7 @@ def main(argv=None):
     print(f"  ratio FMUs / reference         : {wall_fmu / wall_ref:8.2f}")
     print(f"  per macro step                 : {1e6 * per_step:8.1f} us")
     print(f"    plant integration            : {1e6 * plant_step:8.1f} us")
-    print(f"    controller law               : {1e6 * ctrl_step:8.1f} us")
+    print(f"    controller law, trajectory   : {1e6 * ctrl_step:8.1f} us")
     print(f"    FMI overhead                 : {1e6 * fmi_overhead:8.1f} us "
           f"(doStep plant {1e6 * (fmu_plant - plant_step):.1f}, doStep controller "
           f"{1e6 * (fmu_ctrl - ctrl_step):.1f}, exchange {1e6 * exchange:.1f}, recording {1e6 * record:.1f})")

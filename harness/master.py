@@ -208,7 +208,7 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
                 raise fail(CoSimulationUnstable, f"co-simulation diverged: {bad} is not finite at "
                                                  f"t = {t:.9g} s (coupling {coupling}, step {step:g} s)", t)
             if monitor is not None:
-                reason = monitor(t, dict(zip(columns, row)))
+                reason = monitor(t, dict(zip(columns, row.tolist())))
                 if reason:
                     raise fail(CoSimulationUnstable, f"co-simulation unstable at t = {t:.9g} s "
                                                      f"(coupling {coupling}, step {step:g} s): {reason}", t)
