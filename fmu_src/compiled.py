@@ -57,10 +57,10 @@ def _use_content_addressed_cache(numba_caching) -> bool:
     impl = getattr(numba_caching, "CacheImpl", None) or getattr(numba_caching, "_CacheImpl", None)
     base = getattr(numba_caching, "_CacheLocator", None)
     mixin = getattr(numba_caching, "_SourceFileBackedLocatorMixin", None)
-    if impl is None or base is None or mixin is None:
-        return False
-    this_file = os.path.abspath(__file__)
     path = cache_dir()
+    if impl is None or base is None or mixin is None or not os.path.isabs(path):
+        return False  # (a relative path: no home folder; numba's own locators know what to do)
+    this_file = os.path.abspath(__file__)
 
     class ContentAddressedLocator(mixin, base):
         def __init__(self, py_func, py_file):
