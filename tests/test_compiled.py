@@ -205,8 +205,8 @@ def test_identical_copies_of_the_kernels_share_one_cache(tmp_path):
     """An FMU carries its own copy of fmu_src, extracted to a new folder by every host: the
     kernels' machine code is cached by the module's content, so a second copy loads what
     the first compiled instead of compiling again (numba alone keys on the file's path)."""
+    import os
     import shutil
-    import site
     import subprocess
     import sys
     from pathlib import Path
@@ -229,8 +229,10 @@ def test_identical_copies_of_the_kernels_share_one_cache(tmp_path):
         root = tmp_path / copy
         shutil.copytree(Path(compiled.__file__).parent, root / "fmu_src",
                         ignore=shutil.ignore_patterns("__pycache__"))
-        # -S: no site hooks, so the project's own install cannot shadow the copy
-        env["PYTHONPATH"] = str(root) + ":" + ":".join(site.getsitepackages())
+        # -S: no site hooks, so the project's own install cannot shadow the copy; the packages
+        # come from this interpreter's path (system, virtual-environment or user site)
+        packages = [p for p in sys.path if p and os.path.isdir(p) and not os.path.isdir(os.path.join(p, "fmu_src"))]
+        env["PYTHONPATH"] = os.pathsep.join([str(root)] + packages)
         out = subprocess.run([sys.executable, "-S", "-c", script, str(root)], env=env, cwd=root,
                              capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, out.stderr
