@@ -294,8 +294,7 @@ class Trajectory:
         w1, w12 = dq[0], dq[0] + dq[1]
         Jdq = np.array([-L1 * c1 * w1 ** 2 - L2 * c12 * w12 ** 2, -L1 * s1 * w1 ** 2 - L2 * s12 * w12 ** 2])
         _, ddq = two_link_ik(p, acc - Jdq, L1, L2, elbow=self.elbow, deficit=deficit)
-        x = np.array([[L1 * c1, L1 * s1], [p[0], p[1]]])
-        vd = np.array([[-L1 * s1 * dq[0], L1 * c1 * dq[0]], [v[0], v[1]]])
+        x, vd = self._tips(p, v, q, dq)
         a = np.array([[-L1 * s1 * ddq[0] - L1 * c1 * w1 ** 2, L1 * c1 * ddq[0] - L1 * s1 * w1 ** 2], acc])
         return x, vd, a
 
@@ -313,6 +312,11 @@ class Trajectory:
             return self._hold_points.copy(), np.zeros_like(self._hold_points)
         p, v, deficit = self.end_effector(t)
         q, dq = two_link_ik(p, v, self._L1, self._L2, elbow=self.elbow, deficit=deficit)
+        return self._tips(p, v, q, dq)
+
+    def _tips(self, p, v, q, dq):
+        """Elbow and end-effector positions and velocities, each (2, 2), from the end effector
+        ``p``, ``v`` and the rigid joint angles ``q`` and rates ``dq`` that reach it."""
         L1 = self._L1
         c1, s1 = math.cos(q[0]), math.sin(q[0])
         x = np.array([[L1 * c1, L1 * s1], [p[0], p[1]]])
