@@ -97,8 +97,9 @@ if AVAILABLE:
     except Exception:  # noqa: BLE001 - numba's own cache locations still work
         pass
 
-#: Status codes of :func:`dopri5_advance`.
-OK, STEP_UNDERFLOW, NOT_POSITIVE_DEFINITE, NOT_FINITE = 0, 1, 2, 3
+#: Status codes of :func:`dopri5_advance` and :func:`radau5_advance`; ``WORK_LIMIT``: the
+#: step budget (``max_steps``, accepted and rejected steps) ran out before the end.
+OK, STEP_UNDERFLOW, NOT_POSITIVE_DEFINITE, NOT_FINITE, WORK_LIMIT = 0, 1, 2, 3, 4
 
 # Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, table 5.2), shared with the
 # numpy twin in fmu_src.plant: nodes DP_C, stages DP_A (row s: the weights of stages < s),
@@ -349,8 +350,9 @@ def _rhs(t, y, out, md, u, ws):
 
 
 @njit(cache=True, error_model="numpy")
-def dopri5_advance(t, h, y0, dt, rtol, atol, md, u, stats):
-    """Integrate from ``t`` over ``h`` (s) with the carried step proposal ``dt`` (0: none).
+def dopri5_advance(t, h, y0, dt, rtol, atol, md, u, stats, max_steps):
+    """Integrate from ``t`` over ``h`` (s) with the carried step proposal ``dt`` (0: none),
+    taking at most ``max_steps`` steps (accepted and rejected).
 
     Returns ``(status, y, dt_next, t_reached)``: on failure ``y`` is the input state
     and ``t_reached`` where the integration stopped. Step-size control as
@@ -367,8 +369,12 @@ def dopri5_advance(t, h, y0, dt, rtol, atol, md, u, stats):
     if not _rhs(t, y, k[0], md, u, ws):
         return NOT_POSITIVE_DEFINITE, y0.copy(), dt, t
     n_reject = 0
+    n_taken = 0
     eps = 1e-12 * max(1.0, abs(t_end))
     while t < t_end:
+        if n_taken >= max_steps:
+            return WORK_LIMIT, y0.copy(), dt, t
+        n_taken += 1
         last = t + dt >= t_end - eps
         step = t_end - t if last else dt
         for st in range(1, 7):
@@ -649,11 +655,11 @@ def _radau_error_norm(e, y, Z, rtol, atol):
 
 
 @njit(cache=True, error_model="numpy")
-def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats):
+def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats, max_steps):
     """Integrate from ``t`` over ``h`` (s) with RADAU5; ``dt`` the carried step proposal
-    (0: none). ``J`` (ny, ny) is the carried Jacobian, valid if ``jac_state[0] == 1``;
-    both are updated in place. Returns ``(status, y, dt_next, t_reached)`` as
-    :func:`dopri5_advance`.
+    (0: none), at most ``max_steps`` steps (accepted and rejected). ``J`` (ny, ny) is the
+    carried Jacobian, valid if ``jac_state[0] == 1``; both are updated in place. Returns
+    ``(status, y, dt_next, t_reached)`` as :func:`dopri5_advance`.
     """
     n = md[0]
     nq = md[2].shape[0]
@@ -700,6 +706,7 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats):
     rate = -1.0
     err = 0.0
     safety = 0.9
+    n_taken = 0
     while t < t_end:
         accepted = False
         rejected = False
@@ -707,6 +714,9 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, J, jac_state, stats):
         while not accepted:
             if dt < 1e-14 * max(1.0, abs(t)) or n_fail > 60:
                 return STEP_UNDERFLOW, y0.copy(), dt, t
+            if n_taken >= max_steps:
+                return WORK_LIMIT, y0.copy(), dt, t
+            n_taken += 1
             t_new = t + dt
             if t_new >= t_end - eps_t:
                 t_new = t_end

@@ -15,11 +15,13 @@ their own ledger is ``U_if(t) - U_if(0) = W_if_ref - W_if_damp - W_if_arm``
 """
 from __future__ import annotations
 
+import ctypes
 import math
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy import integrate as _scipy_integrate
 
 from . import compiled as _compiled
 from .friction import friction_energy, friction_terms
@@ -39,6 +41,14 @@ from .parameters import ArmParameters
 #: LSODA switches between non-stiff Adams and stiff BDF by itself; Radau and BDF
 #: are implicit.
 METHODS = ("DOPRI5", "RADAU5", "LSODA", "Radau", "BDF", "DOP853", "RK45")
+
+#: The work one :meth:`PlantSimulator.advance` may do: integrator steps (accepted and
+#: rejected). A step that needs more is refused with the state unchanged, so a host that asks
+#: for a huge communication step gets an answer in bounded time.
+DEFAULT_MAX_STEPS = 100_000
+#: The smallest step :meth:`PlantSimulator.advance` takes, relative to ``max(1 s, |t|)``: below
+#: it the step is not resolved in double precision (and scipy's LSODA does not return).
+MIN_RELATIVE_STEP = 1e-12
 
 # Dormand-Prince 5(4) tableau: the one the compiled twin uses (fmu_src.compiled).
 _DP_C, _DP_A, _DP_B, _DP_E = _compiled.DP_C, _compiled.DP_A, _compiled.DP_B, _compiled.DP_E
@@ -173,6 +183,38 @@ class PlantInputs:
             self.interface.check_finite()
 
 
+class _LsodaWorkArrays:
+    """Works around a reference leak of scipy 1.17's LSODA (1.16 does not have it).
+
+    Each call of its C wrapper (one per :meth:`scipy.integrate.LSODA.step`) takes a reference
+    to the solver's work arrays ``rwork`` and ``iwork`` that it never gives back, so every
+    solver's arrays stay in memory for good: about 10 kB per communication step of the 2x4
+    plant with ``integrator`` = ``LSODA`` (measured with tracemalloc). The references are
+    counted before the first step and released after the last, and only when the count grew
+    by exactly one per step, the signature of that leak (a scipy without it grows by none).
+    """
+
+    def __init__(self, arrays):
+        self.arrays = arrays
+        self.base = self._counts()
+
+    def _counts(self) -> list:
+        return [sys.getrefcount(a) for a in self.arrays]  # the same expression before and after
+
+    @classmethod
+    def of(cls, solver):
+        integrator = getattr(getattr(solver, "_lsoda_solver", None), "_integrator", None)
+        arrays = [getattr(integrator, k, None) for k in ("rwork", "iwork")]
+        return cls(arrays) if all(isinstance(a, np.ndarray) for a in arrays) else None
+
+    def release(self, n_calls: int) -> None:
+        for k, now in enumerate(self._counts()):
+            if n_calls > 0 and now - self.base[k] == n_calls:
+                obj = ctypes.py_object(self.arrays[k])
+                for _ in range(n_calls):
+                    ctypes.pythonapi.Py_DecRef(obj)
+
+
 class PlantSimulator:
     """One arm, its state and its energy ledger.
 
@@ -188,6 +230,9 @@ class PlantSimulator:
         :mod:`fmu_src.compiled` (default: whenever they are available), or with the
         numpy twins (``False``; ``RADAU5`` then refuses). Both give the same result
         to round-off.
+    max_steps : int, optional
+        Integrator steps (accepted and rejected) one :meth:`advance` may take
+        (:data:`DEFAULT_MAX_STEPS`); more raise :class:`IntegrationError`.
 
     Attributes
     ----------
@@ -198,12 +243,15 @@ class PlantSimulator:
     """
 
     def __init__(self, params: ArmParameters, rtol: float = 1e-8, atol: float = 1e-10,
-                 method: str = "LSODA", compiled: bool | None = None):
+                 method: str = "LSODA", compiled: bool | None = None, max_steps: int = DEFAULT_MAX_STEPS):
         if method not in METHODS:
             raise ValueError(f"invalid parameter method = {method!r}: must be one of {', '.join(METHODS)}")
         for name, v in (("rtol", rtol), ("atol", atol)):
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"invalid parameter {name} = {v!r}: must be > 0 and finite")
+        if isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 1:
+            raise ValueError(f"invalid parameter max_steps = {max_steps!r}: must be an integer >= 1")
+        self.max_steps = int(max_steps)
         self.params = params
         self.model = ArmModel(params)
         self.rtol, self.atol, self.method = float(rtol), float(atol), method
@@ -302,8 +350,11 @@ class PlantSimulator:
         dt = min(self._first_step or h, h)
         k = np.empty((7, y.size))
         k[0] = self.rhs(t, y, u)  # inputs changed since the last step: no FSAL reuse here
-        n_reject = 0
+        n_reject = n_taken = 0
         while t < t_end:
+            if n_taken >= self.max_steps:
+                raise IntegrationError(self._work_limit_message(h, t))
+            n_taken += 1
             last = t + dt >= t_end - 1e-12 * max(1.0, abs(t_end))
             step = t_end - t if last else dt
             for s in range(1, 7):
@@ -342,6 +393,9 @@ class PlantSimulator:
         """
         if not (np.isfinite(h) and h > 0):
             raise ValueError(f"step size h = {h!r} must be > 0 and finite")
+        if h < MIN_RELATIVE_STEP * max(1.0, abs(self.t)):
+            raise ValueError(f"step size h = {h!r} s is below the smallest step, "
+                             f"{MIN_RELATIVE_STEP * max(1.0, abs(self.t)):g} s at t = {self.t:.9g} s")
         previous = self.anchor_path
         if previous is None and self.inputs.interface is not None and self.inputs.interface.active():
             previous = self.inputs.interface  # first step: from where the held inputs put the anchors
@@ -363,11 +417,13 @@ class PlantSimulator:
             if self.method == "DOPRI5":
                 status, y_new, dt, t_stop = _compiled.dopri5_advance(
                     self.t, float(h), self.y, self._first_step or 0.0, self.rtol, self.atol, self._md, self._u_data,
-                    self.stats)
+                    self.stats, self.max_steps)
             else:
                 status, y_new, dt, t_stop = _compiled.radau5_advance(
                     self.t, float(h), self.y, self._first_step or 0.0, self.rtol, self.atol, self._md, self._u_data,
-                    self._jacobian, self._jacobian_state, self.stats)
+                    self._jacobian, self._jacobian_state, self.stats, self.max_steps)
+            if status == _compiled.WORK_LIMIT:
+                raise IntegrationError(self._work_limit_message(h, t_stop))
             if status != _compiled.OK:
                 why = {_compiled.STEP_UNDERFLOW: f"{self.method} step size underflow at t = {t_stop:.9g} s",
                        _compiled.NOT_POSITIVE_DEFINITE: f"mass matrix not positive definite at t = {t_stop:.9g} s",
@@ -386,20 +442,37 @@ class PlantSimulator:
             self.y, self.t, self._first_step = y_new, self.t + h, dt
             return
         first = self._first_step if self._first_step is not None and self._first_step < h else None
+        # scipy's solver stepped by hand (as solve_ivp does), so that the steps can be counted
+        message, t_prev, solver, leak, n_taken = None, None, None, None, 0
         try:
-            sol = solve_ivp(lambda t, y: self.rhs(t, y, u), (self.t, self.t + h), self.y,
-                            method=self.method, rtol=self.rtol, atol=self.atol,
-                            first_step=first)
+            solver = getattr(_scipy_integrate, self.method)(lambda t, y: self.rhs(t, y, u), self.t, self.y,
+                                                            self.t + h, rtol=self.rtol, atol=self.atol,
+                                                            first_step=first)
+            leak = _LsodaWorkArrays.of(solver)
+            while solver.status == "running":
+                if n_taken >= self.max_steps:
+                    raise IntegrationError(self._work_limit_message(h, solver.t))
+                t_prev = solver.t
+                n_taken += 1
+                message = solver.step()
         except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
             raise IntegrationError(f"integration from t = {self.t:.9g} s over h = {h:g} s failed: {exc}") from exc
-        y_new = sol.y[:, -1]
-        if not sol.success or not np.all(np.isfinite(y_new)):
+        finally:
+            if leak is not None:
+                leak.release(n_taken)
+        y_new = solver.y
+        if solver.status == "failed" or not np.all(np.isfinite(y_new)):
             raise IntegrationError(f"integration from t = {self.t:.9g} s over h = {h:g} s failed: "
-                                   f"{sol.message if not sol.success else 'non-finite state'}")
-        if sol.t.size >= 2:
-            self._first_step = float(sol.t[-1] - sol.t[-2])
+                                   f"{message if solver.status == 'failed' else 'non-finite state'}")
+        if t_prev is not None:
+            self._first_step = float(solver.t - t_prev)
         self.y = y_new
         self.t = self.t + h
+
+    def _work_limit_message(self, h: float, t_reached: float) -> str:
+        return (f"integration from t = {self.t:.9g} s over h = {h:g} s stopped at t = {t_reached:.9g} s: "
+                f"it needs more than max_steps = {self.max_steps} {self.method} steps (a smaller "
+                f"communication step, or a larger max_steps)")
 
     # ----------------------------------------------------------------- ledger
     def stored_energy(self, ledger: dict | None = None) -> float:
