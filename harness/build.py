@@ -4,13 +4,27 @@ Each FMU gets a uniquely named slave module that encodes its topology
 (``FlexibleArm_2x4.py``, ``FlexibleArm_2x8_second_order.py``): pythonfmu FMUs
 whose slave modules share a name silently share code in one process
 (``shared/docs/fmi-notes.md``). The model library ``fmu_src`` is copied into
-the FMU's ``resources/``; the FMU needs numpy and scipy in the host's Python.
+the FMU's ``resources/``; the FMU needs numpy, scipy and numba in a Python 3.
+
+On Linux the FMU's binary is then the FMI guard of :mod:`harness.native`, with
+pythonfmu's export library beside it as ``pythonfmu-export.so``, and
+``resources/flexarm_runtime.txt`` says what the guard needs: the model
+description's variables and the Python environment the FMU was built from
+(interpreter, libpython, site-packages), which the guard loads in a host that
+has no Python of its own. Without a C compiler the FMU keeps pythonfmu's binary,
+and the build says so (:class:`GuardMissingWarning`).
 """
 from __future__ import annotations
 
 import contextlib
 import io
+import os
+import site
+import sys
+import sysconfig
 import tempfile
+import warnings
+import zipfile
 from pathlib import Path
 
 from pythonfmu.builder import FmuBuilder
@@ -57,6 +71,84 @@ def _check_topology(n_links, n_segments, discretization):
                              f"must be one of {', '.join(DISCRETIZATIONS)}")
 
 
+class GuardMissingWarning(UserWarning):
+    """An FMU was built with pythonfmu's own binary: no FMI guard, and a native host needs
+    ``LD_PRELOAD`` of libpython (see the README)."""
+
+
+#: The Python the FMUs were built from, for a host without Python (read by the guard).
+def python_environment() -> dict:
+    """``{"executable", "libpython", "home", "site"}`` of this interpreter; ``libpython`` is ""
+    for a Python without a shared library."""
+    libdir, soname = sysconfig.get_config_var("LIBDIR") or "", sysconfig.get_config_var("INSTSONAME") or ""
+    lib = Path(libdir) / soname if libdir and soname else None
+    sites = list(site.getsitepackages())
+    user = site.getusersitepackages() if site.ENABLE_USER_SITE else None
+    if user and os.path.isdir(user):
+        sites.append(user)
+    return {"executable": sys.executable,
+            "libpython": str(lib) if lib is not None and lib.is_file() and sysconfig.get_config_var("Py_ENABLE_SHARED")
+            else "",
+            "home": sys.base_prefix, "site": [d for d in sites if os.path.isdir(d)]}
+
+
+def runtime_description(model_description_xml: bytes) -> str:
+    """``resources/flexarm_runtime.txt`` for a model description: GUID, the build's Python,
+    and every variable (value reference, type, causality, variability, name), tab-separated."""
+    from fmpy import read_model_description
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "modelDescription.xml"
+        path.write_bytes(model_description_xml)
+        md = read_model_description(str(path), validate=False)
+    env = python_environment()
+    lines = ["flexarm-runtime\t1", f"guid\t{md.guid}", f"python\texecutable\t{env['executable']}",
+             f"python\tlibpython\t{env['libpython']}", f"python\thome\t{env['home']}"]
+    lines += [f"python\tsite\t{d}" for d in env["site"]]
+    for v in md.modelVariables:
+        kind = {"Real": "R", "Integer": "I", "Enumeration": "I", "Boolean": "B", "String": "S"}[v.type]
+        lines.append(f"var\t{v.valueReference}\t{kind}\t{v.causality or 'local'}\t"
+                     f"{v.variability or 'continuous'}\t{v.name}")
+    return "\n".join(lines) + "\n"
+
+
+def install_guard(fmu: Path) -> bool:
+    """Make the FMI guard the Linux binary of the pythonfmu FMU ``fmu`` (rewritten in place).
+
+    Returns False, with a :class:`GuardMissingWarning`, when there is no C compiler (or no
+    guard for this platform): the FMU then keeps pythonfmu's binary."""
+    from harness import native
+
+    try:
+        guard = native.guard_library()
+    except (native.CompilerNotFound, RuntimeError) as exc:
+        warnings.warn(f"{fmu.name}: built with pythonfmu's own binary, without the FMI guard ({exc}); "
+                      "a host without Python then needs LD_PRELOAD of libpython", GuardMissingWarning, stacklevel=3)
+        return False
+    plat = native.FMI_PLATFORM
+    tmp = fmu.with_name(fmu.name + ".tmp")
+    with zipfile.ZipFile(fmu) as src:
+        md_xml = src.read("modelDescription.xml")
+        from fmpy import read_model_description
+
+        ident = read_model_description(str(fmu), validate=False).coSimulation.modelIdentifier
+        binary = f"binaries/{plat}/{ident}.so"
+        names = src.namelist()
+        if binary not in names:  # pythonfmu has no binary for this platform: nothing to guard
+            return False
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                data = src.read(info)
+                if info.filename == binary:
+                    dst.writestr(f"binaries/{plat}/pythonfmu-export.so", data)
+                else:
+                    dst.writestr(info, data)
+            dst.write(guard, binary)
+            dst.writestr("resources/flexarm_runtime.txt", runtime_description(md_xml))
+    os.replace(tmp, fmu)
+    return True
+
+
 def _build(script_name: str, script: str, out_dir: Path) -> Path:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -70,6 +162,7 @@ def _build(script_name: str, script: str, out_dir: Path) -> Path:
         with contextlib.redirect_stdout(io.StringIO()):
             path = FmuBuilder.build_FMU(src, dest=out_dir / f"{script_name}.fmu",
                                         project_files=[FMU_SRC, req])
+    install_guard(Path(path))
     return Path(path)
 
 

@@ -186,14 +186,15 @@ def test_controller_fmu_refuses_nan_inputs_and_keeps_working(system_2x4):
         fmu.do_step(1e-3)
         before = fmu.get(outs)
         assert before[0] > 0 and before[3] > 0  # pulled back towards the held pose
-        fmu.set({"dphi[2,3]": float("nan")})
+        # A NaN input is refused by fmi2SetReal, naming it, and nothing is set ...
         with pytest.raises(FMUError) as info:
-            fmu.do_step(1e-3)
-        assert info.value.status == "discard" and "dphi[2,3]" in str(info.value)
+            fmu.set({"dphi[2,3]": float("nan"), "theta[1]": 0.07})
+        assert info.value.status == "error" and "dphi[2,3] = nan is not finite" in str(info.value)
         np.testing.assert_array_equal(fmu.get(outs), before)
-        fmu.set({"dphi[2,3]": 0.0})
+        # ... so the instance steps on with the inputs it had.
         fmu.do_step(1e-3)
-        assert np.all(np.isfinite(fmu.get(outs)))
+        after = fmu.get(outs)
+        assert np.all(np.isfinite(after)) and after[0] == pytest.approx(before[0], rel=1e-6)
 
 
 @pytest.mark.parametrize("coupling", ["gauss-seidel", "jacobi"])

@@ -75,15 +75,20 @@ def test_fmpy_simulate_standalone(plant_2x4, tmp_path):
     ("tolerance", 0.0, "tolerance = 0.0"),
 ])
 def test_invalid_parameter_is_refused_naming_it(plant_2x4, name, value, expect):
+    """A non-finite value is refused by fmi2SetReal itself; an out-of-range one when
+    initialization ends. Either call returns fmi2Error naming the parameter and its value,
+    the instance then refuses to step (it is in the error state), and its outputs stay finite."""
     with FMUInstance(plant_2x4, "bad") as fmu:
         with pytest.raises(FMUError) as err:
             fmu.initialize({name: value})
-        assert err.value.call == "fmi2ExitInitializationMode"
+        assert err.value.status == "error"
+        assert err.value.call == ("fmi2Set (start values)" if not np.isfinite(value) else "fmi2ExitInitializationMode")
         assert any(expect in m and m.startswith("[error]") for m in fmu.log), fmu.log
-        with pytest.raises(FMUError) as err:
-            fmu.do_step(1e-3)
-        assert err.value.status == "discard"
-        assert np.all(np.isfinite(fmu.get(["theta[1]", "x_tip[2]", "E_kin"])))
+        if np.isfinite(value):
+            with pytest.raises(FMUError) as err:
+                fmu.do_step(1e-3)
+            assert err.value.status == "error" and "error state" in fmu.log[-1] and expect in fmu.log[-1]
+            assert np.all(np.isfinite(fmu.get(["theta[1]", "x_tip[2]", "E_kin"])))
 
 
 def test_invalid_integrator_string_is_refused(plant_2x4):
@@ -94,21 +99,38 @@ def test_invalid_integrator_string_is_refused(plant_2x4):
 
 
 @pytest.mark.parametrize("name", ["tau[2]", "M[1,3]", "F_tip_y"])
-def test_nonfinite_input_discards_the_step_and_keeps_the_state(plant_2x4, name):
+def test_nonfinite_input_is_refused_and_the_instance_keeps_working(plant_2x4, name):
     with FMUInstance(plant_2x4, "nan") as fmu:
         fmu.initialize({"phi0[1,1]": 0.03})
         fmu.do_step(1e-3)
-        before = fmu.get(["theta[1]", "phi[1,1]", "E_kin"])
-        fmu.set({name: float("nan")})
+        before = fmu.get(["theta[1]", "phi[1,1]", "E_kin", name])
         with pytest.raises(FMUError) as err:
-            fmu.do_step(1e-3)
-        assert err.value.status == "discard" and name in " ".join(fmu.log)
-        after = fmu.get(["theta[1]", "phi[1,1]", "E_kin"])
+            fmu.set({name: float("nan")})
+        assert err.value.status == "error" and f"{name} = nan is not finite (nothing was set)" in fmu.log[-1]
+        after = fmu.get(["theta[1]", "phi[1,1]", "E_kin", name])
         assert np.array_equal(before, after) and np.all(np.isfinite(after))
-        fmu.set({name: 0.0})
-        assert fmu.time == pytest.approx(1e-3)  # the discarded step did not advance
-        fmu.do_step(1e-3)  # and the instance still works
-        assert np.all(np.isfinite(fmu.get(["theta[1]"])))
+        fmu.do_step(1e-3)  # the instance still works, with the input it had
+        assert fmu.time == pytest.approx(2e-3) and np.all(np.isfinite(fmu.get(["theta[1]"])))
+
+
+def test_the_library_discards_a_step_with_a_nonfinite_input_and_keeps_the_state():
+    """Behind the FMU's checks, the slave itself refuses a non-finite input at the step (what an
+    FMU built without the guard relies on): discarded, state unchanged."""
+    from fmu_src.slaves.flexible_arm import FlexibleArmSlave
+
+    slave = FlexibleArmSlave(instance_name="lib")
+    vr = {v.name: v.value_reference for v in slave.vars.values()}
+    slave.enter_initialization_mode()
+    slave.set_real([vr["phi0[1,1]"]], [0.03])
+    slave.exit_initialization_mode()
+    assert slave.do_step(0.0, 1e-3)
+    before = slave.get_real([vr["theta[1]"], vr["phi[1,1]"]])
+    slave.set_real([vr["tau[2]"]], [float("nan")])
+    assert slave.do_step(1e-3, 1e-3) is False
+    assert "tau[2] = nan is not finite" in slave.log_queue[-1].msg
+    assert slave.get_real([vr["theta[1]"], vr["phi[1,1]"]]) == before
+    slave.set_real([vr["tau[2]"]], [0.0])
+    assert slave.do_step(1e-3, 1e-3)
 
 
 def test_bad_calls_never_crash_the_host(plant_2x4):

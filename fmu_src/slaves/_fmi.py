@@ -6,22 +6,29 @@ What it adds to :class:`pythonfmu.Fmi2Slave`:
   units and descriptions;
 * ``UnitDefinitions`` and a correct ``ModelStructure/InitialUnknowns`` in the
   model description, so ``fmpy validate`` reports no problem;
-* a guard around every call into the model. pythonfmu turns any Python
-  exception into fmi2Fatal and then frees the Python instance, so the host's
-  next call on it can crash the process (see ``shared/docs/fmi-notes.md``).
-  Here no exception ever leaves the slave: errors are logged with status
-  fmi2Error, the instance is marked failed, and ``do_step`` returns ``False``
-  (fmi2Discard) with the state left as it was before the step.
+* no Python exception ever leaves a callback. pythonfmu turns one into
+  fmi2Fatal and frees the Python instance, after which a further call on it can
+  crash the host. Here every callback that pythonfmu calls catches what it
+  raises and logs it with status fmi2Error; a step that fails returns ``False``
+  (fmi2Discard) with the state left as it was before the step;
+* the FMI phases the slave can check itself: ``doStep`` only after
+  initialization and before ``terminate``, finite and positive steps, fixed
+  parameters only before initialization ends, FMU states checked before any of
+  them is restored (another topology's, or damaged ones, are refused).
 
-pythonfmu 0.7.0 ignores the return value of ``exit_initialization_mode``, so
-an invalid parameter cannot be reported as fmi2Error from that call itself: it
-is logged (status fmi2Error, naming the parameter and its value) when
-initialization ends, and every later ``doStep`` returns fmi2Discard, repeating
-the message. Outputs stay finite throughout.
+The FMU's binary (``harness/native/fmi2_guard.c``, in front of pythonfmu's)
+turns a Python-side error logged during a call into that call's fmi2Error, and
+enforces the whole FMI 2.0 state machine and the value references before a call
+reaches Python. The checks here keep an FMU built without it (pythonfmu's own
+binary, when no C compiler was found) from crashing: there, errors are only
+logged, since pythonfmu 0.7.0 ignores the return value of most callbacks.
 """
 from __future__ import annotations
 
 import ctypes
+import functools
+import json
+import math
 import sys
 import traceback
 from xml.etree.ElementTree import Element, SubElement
@@ -110,6 +117,38 @@ def pin_scipy_uarray_error() -> None:
         _UARRAY_PINNED.append(True)
 
 
+def _never_raises(fallback):
+    """A pythonfmu callback that logs what it raises (status fmi2Error) and returns
+    ``fallback(self, *args)`` instead: an exception would be fmi2Fatal."""
+    def wrap(method):
+        @functools.wraps(method)
+        def call(self, *args):
+            try:
+                return method(self, *args)
+            except Exception as exc:  # noqa: BLE001 - nothing may escape into pythonfmu
+                try:
+                    self.log(f"{method.__name__} failed: {exc}", Fmi2Status.error)
+                except Exception:  # noqa: BLE001
+                    pass
+                return fallback(self, *args)
+        return call
+    return wrap
+
+
+def _none(self, *args):
+    return None
+
+
+def _values(kind):
+    return lambda self, vrs, *rest: [kind] * len(vrs)
+
+
+#: The phases of an instance the slave keeps track of (the FMI 2.0 states it needs).
+PHASES = ("instantiated", "initialization", "step", "terminated")
+#: Smallest communication step, relative to max(1 s, |t|) (as fmu_src.plant.MIN_RELATIVE_STEP).
+MIN_RELATIVE_STEP = 1e-12
+
+
 class ModelSlave(Fmi2Slave):
     """Base of the flexarm slaves: array variables, units, guarded calls."""
 
@@ -141,6 +180,9 @@ class ModelSlave(Fmi2Slave):
         self._slots: dict = {}  # value reference -> (array name, flat index, is output)
         self._buffer = None
         self._plans: dict = {}
+        self._fixed: set = set()  # names of the fixed parameters (arrays and attributes)
+        self.phase = "instantiated"
+        self.start_time = 0.0
 
     # ---------------------------------------------------------- declaration
     def declare(self, name: str, causality: str, start, unit: str = "1", description: str = "",
@@ -152,6 +194,8 @@ class ModelSlave(Fmi2Slave):
         """
         arr = np.array(np.broadcast_to(np.asarray(start, float), shape), dtype=float)
         self._arrays[name] = arr
+        if causality == "parameter":
+            self._fixed.add(name)
         caus = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
                 "output": Fmi2Causality.output}[causality]
         var = {"parameter": Fmi2Variability.fixed, "input": Fmi2Variability.continuous,
@@ -172,6 +216,7 @@ class ModelSlave(Fmi2Slave):
         """Register a fixed String parameter stored in attribute ``name``."""
         setattr(self, name, start)
         self._scalar_attributes.append(name)
+        self._fixed.add(name)
         self.register_variable(String(name, causality=Fmi2Causality.parameter,
                                       variability=Fmi2Variability.fixed, description=description,
                                       getter=lambda: getattr(self, name),
@@ -181,6 +226,7 @@ class ModelSlave(Fmi2Slave):
         """Register a fixed Integer parameter stored in attribute ``name``."""
         setattr(self, name, int(start))
         self._scalar_attributes.append(name)
+        self._fixed.add(name)
         self.register_variable(Integer(name, causality=Fmi2Causality.parameter,
                                        variability=Fmi2Variability.fixed, description=description,
                                        getter=lambda: getattr(self, name),
@@ -202,8 +248,9 @@ class ModelSlave(Fmi2Slave):
         self._plans.clear()
 
     def _plan(self, vrs):
-        """``(buffer indices, output groups or None)`` of a list of value references, or
-        None if one of them is not a declared Real (pythonfmu's own loop handles that)."""
+        """``(buffer indices, output groups or None, first fixed parameter or None)`` of a list
+        of value references, or None if one of them is not a declared Real (pythonfmu's own
+        loop handles that)."""
         key = tuple(vrs)
         plan = self._plans.get(key)
         if plan is None:
@@ -214,22 +261,27 @@ class ModelSlave(Fmi2Slave):
             idx = np.array([self._start[self._slots[vr][0]] + self._slots[vr][1] for vr in key], dtype=np.intp)
             outputs = [self._slots[vr][0] for vr in key if self._slots[vr][2]]
             groups = frozenset(self.output_group.get(name) for name in outputs) if outputs else None
-            plan = self._plans[key] = (idx, groups)
+            fixed = next((self.vars[vr].name for vr in key if self._slots[vr][0] in self._fixed), None)
+            plan = self._plans[key] = (idx, groups, fixed)
         return plan
 
+    @_never_raises(_values(math.nan))
     def get_real(self, vrs):
         plan = self._plan(vrs)
         if plan is None:
             return super().get_real(vrs)
-        idx, groups = plan
+        idx, groups, _ = plan
         if groups is not None:
             self._bring_outputs_up_to_date(groups)
         return self._buffer[idx].tolist()
 
+    @_never_raises(_none)
     def set_real(self, vrs, values):
         plan = self._plan(vrs)
         if plan is None:
             return super().set_real(vrs, values)
+        if plan[2] is not None and not self._initializing:
+            return self._refuse_fixed(plan[2])
         try:
             self._buffer[plan[0]] = values
         except (TypeError, ValueError):  # as the per-variable setters: store, refuse later
@@ -238,14 +290,26 @@ class ModelSlave(Fmi2Slave):
         if self._initializing:
             self._dirty = True
 
+    get_integer = _never_raises(_values(0))(Fmi2Slave.get_integer)
+    get_boolean = _never_raises(_values(False))(Fmi2Slave.get_boolean)
+    get_string = _never_raises(_values(""))(Fmi2Slave.get_string)
+    set_integer = _never_raises(_none)(Fmi2Slave.set_integer)
+    set_boolean = _never_raises(_none)(Fmi2Slave.set_boolean)
+    set_string = _never_raises(_none)(Fmi2Slave.set_string)
+
+    def _refuse_fixed(self, name: str) -> None:
+        self.log(f"{name} is a fixed parameter: it can be set only before fmi2ExitInitializationMode "
+                 "(nothing was set)", Fmi2Status.error)
+
     def _attribute_setter(self, name, kind):
         def set_value(v):
+            if not self._initializing:
+                return self._refuse_fixed(name)
             try:
                 setattr(self, name, kind(v))
             except (TypeError, ValueError):
                 setattr(self, name, v)  # refused, by name, when initialization ends
-            if self._initializing:
-                self._dirty = True
+            self._dirty = True
         return set_value
 
     def _getter(self, name, idx):
@@ -291,6 +355,8 @@ class ModelSlave(Fmi2Slave):
         def set_value(v):
             # Only store: validation happens when initialization ends, so a
             # setter never raises into pythonfmu (which would be fmi2Fatal).
+            if name in self._fixed and not self._initializing:
+                return self._refuse_fixed(name)
             try:
                 arrays[name][idx] = float(v)
             except (TypeError, ValueError):
@@ -309,6 +375,19 @@ class ModelSlave(Fmi2Slave):
         self.failed_message = message
         self.log(message, Fmi2Status.error)
 
+    @_never_raises(_none)
+    def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
+        if not math.isfinite(start_time):
+            raise ValueError(f"startTime = {start_time!r} is not finite")
+        self.start_time = float(start_time)
+        if self._initializing:
+            self._dirty = True
+
+    @_never_raises(_none)
+    def enter_initialization_mode(self):
+        self.phase = "initialization"
+
+    @_never_raises(_none)
     def exit_initialization_mode(self):
         self._dirty = False
         try:
@@ -316,11 +395,27 @@ class ModelSlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001 - nothing may escape into pythonfmu
             self.fail(f"initialization refused: {exc}")
         self._initializing = False
+        self.phase = "step"
 
+    @_never_raises(_none)
+    def terminate(self):
+        self.phase = "terminated"
+
+    @_never_raises(lambda self, *args: False)
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if self.phase != "step":
+            why = ("terminated" if self.phase == "terminated"
+                   else "not initialized (fmi2ExitInitializationMode comes first)")
+            self.log(f"doStep refused: the instance is {why}", Fmi2Status.error)
+            return False
         if self.failed_message is not None:
             self.log(f"doStep refused at t = {current_time:.9g} s: {self.failed_message}",
                      Fmi2Status.error)
+            return False
+        t, h = current_time, step_size
+        if not (math.isfinite(t) and math.isfinite(h) and h >= MIN_RELATIVE_STEP * max(1.0, abs(t))):
+            self.log(f"doStep refused: currentCommunicationPoint = {t!r} s and communicationStepSize = {h!r} s "
+                     f"must be finite, with the step at least {MIN_RELATIVE_STEP:g} max(1 s, |t|)", Fmi2Status.error)
             return False
         try:
             self.step(current_time, step_size)
@@ -341,28 +436,83 @@ class ModelSlave(Fmi2Slave):
         raise NotImplementedError
 
     # ---------------------------------------------------------------- state
+    @_never_raises(lambda self: {"invalid": "the state could not be taken"})
     def _get_fmu_state(self):
         """Everything a rollback needs: every variable's value, the String and
-        Integer parameters, and the model's internal state (:meth:`model_state`).
+        Integer parameters, the phase, and the model's internal state (:meth:`model_state`).
         Plain lists and floats, so pythonfmu's JSON serialization is exact."""
         return {
             "arrays": {k: v.tolist() for k, v in self._arrays.items()},
             "attributes": {k: getattr(self, k) for k in self._scalar_attributes},
             "failed_message": self.failed_message,
+            "phase": self.phase,
+            "start_time": self.start_time,
             "model": self.model_state(),
         }
 
+    @_never_raises(_none)
     def _set_fmu_state(self, state):
-        for k, v in state["arrays"].items():
-            self._arrays[k][...] = np.asarray(v, float).reshape(self._arrays[k].shape)
+        """Restore a state of :meth:`_get_fmu_state`, after checking all of it: a state of
+        another topology or model, or a damaged one, is refused and changes nothing."""
+        arrays = self._checked_state(state)
+        for k, v in arrays.items():
+            self._arrays[k][...] = v
         for k, v in state["attributes"].items():
             setattr(self, k, v)
         self.failed_message = state["failed_message"]
+        self.phase = state["phase"]
+        self.start_time = float(state["start_time"])
+        self._initializing = self.phase in ("instantiated", "initialization")
+        self._dirty = False
         self.restore_model_state(state["model"])
+
+    def _checked_state(self, state) -> dict:
+        """The arrays of ``state`` (reshaped); ``ValueError`` saying what does not fit this FMU."""
+        if not isinstance(state, dict) or "invalid" in state:
+            raise ValueError(f"not an FMU state of this FMU: {state.get('invalid') if isinstance(state, dict) else type(state).__name__}")
+        keys = {"arrays", "attributes", "failed_message", "phase", "start_time", "model"}
+        if set(state) != keys:
+            raise ValueError(f"not an FMU state of this FMU (its keys are {sorted(state)})")
+        if not isinstance(state["arrays"], dict) or set(state["arrays"]) != set(self._arrays):
+            raise ValueError("the FMU state's variables are not this FMU's")
+        arrays = {}
+        for k, v in state["arrays"].items():
+            a = np.asarray(v, dtype=float)
+            if a.shape != self._arrays[k].shape:
+                raise ValueError(f"the FMU state's {k} has shape {a.shape}, this FMU's {self._arrays[k].shape} "
+                                 "(another topology)")
+            arrays[k] = a
+        attrs = state["attributes"]
+        if not isinstance(attrs, dict) or set(attrs) != set(self._scalar_attributes) or not all(
+                type(attrs[k]) is type(getattr(self, k)) for k in attrs):
+            raise ValueError("the FMU state's Integer and String parameters are not this FMU's")
+        if state["phase"] not in PHASES or not (state["failed_message"] is None or isinstance(state["failed_message"], str)):
+            raise ValueError("the FMU state's phase is damaged")
+        if not (isinstance(state["start_time"], (int, float)) and math.isfinite(state["start_time"])):
+            raise ValueError("the FMU state's start time is damaged")
+        self.check_model_state(state["model"])
+        return arrays
+
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        try:
+            return json.dumps(state).encode("utf-8")
+        except Exception as exc:  # noqa: BLE001 - a staticmethod cannot log: the state says why
+            return json.dumps({"invalid": f"the state could not be serialized: {exc}"}).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes):
+        try:
+            return json.loads(data.decode("utf-8"))
+        except Exception as exc:  # noqa: BLE001 - refused when the state is set
+            return {"invalid": f"the serialized state is not readable: {exc}"}
 
     def model_state(self):
         """The model's internal state as JSON-ready values (subclasses)."""
         return None
+
+    def check_model_state(self, state) -> None:
+        """Raise ``ValueError`` if ``state`` is not a :meth:`model_state` of this model (subclasses)."""
 
     def restore_model_state(self, state) -> None:
         """Inverse of :meth:`model_state` (subclasses)."""

@@ -106,7 +106,7 @@ class EnergyControllerSlave(ModelSlave):
         traj = Trajectory(int(self.trajectory), params.L, T_task=float(v("T_task")[()]),
                           elbow=int(self.elbow), theta_hold=v("theta_hold").copy())
         self.law = EnergyController(ArmModel(params), v("Kc").copy(), v("Cc").copy(), traj)
-        self.time = float(getattr(self, "_start_time", 0.0) or 0.0)
+        self.time = self.start_time
         self.failed_message = None
         self._evaluate(self.time)
         self.value("W_ref")[...] = 0.0
@@ -115,12 +115,13 @@ class EnergyControllerSlave(ModelSlave):
     def model_state(self):
         return {"time": self.time}
 
-    def restore_model_state(self, state) -> None:
-        if state is not None:
-            self.time = state["time"]
+    def check_model_state(self, state) -> None:
+        if not (isinstance(state, dict) and set(state) == {"time"} and isinstance(state["time"], (int, float))
+                and np.isfinite(state["time"])):
+            raise ValueError("the FMU state is not an EnergyController state")
 
-    def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
-        self._start_time = float(start_time)
+    def restore_model_state(self, state) -> None:
+        self.time = float(state["time"])
 
     def _evaluate(self, t: float):
         """The law at ``t`` from the current inputs; outputs are written only if it succeeds."""

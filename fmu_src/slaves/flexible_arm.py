@@ -10,7 +10,7 @@ import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
 from fmu_src.parameters import LINK_PARAMETERS, SCALAR_PARAMETERS, ArmParameters
-from fmu_src.plant import METHODS, InterfaceSprings, PlantInputs, PlantSimulator
+from fmu_src.plant import DEFAULT_MAX_STEPS, METHODS, InterfaceSprings, PlantInputs, PlantSimulator
 from fmu_src.slaves._fmi import ModelSlave
 
 #: Outputs: name -> (unit, description, per) with per "link", "spring" or "scalar".
@@ -89,6 +89,9 @@ class FlexibleArmSlave(ModelSlave):
                      "relative tolerance of the step integrator (absolute = tolerance/100)")
         self.declare_string("integrator", "LSODA",
                             f"step integrator, one of {', '.join(METHODS)} (see fmu_src.plant.METHODS)")
+        self.declare_integer("max_steps", DEFAULT_MAX_STEPS,
+                             "most integrator steps in one fmi2DoStep; a step that needs more is "
+                             "discarded (fmi2Discard) with the state unchanged")
         self.declare("tau", "input", 0.0, "N.m", "joint torque, works on theta_i", link)
         self.declare("M", "input", 0.0, "N.m", "lumped moment, works on phi_ij", spring)
         self.declare("F_tip_x", "input", 0.0, "N", "dead tip force on the last link, X0 component")
@@ -129,8 +132,9 @@ class FlexibleArmSlave(ModelSlave):
         if self.integrator not in METHODS:
             raise ValueError(f"invalid parameter integrator = {self.integrator!r}: "
                              f"must be one of {', '.join(METHODS)}")
-        self.plant = PlantSimulator(params, rtol=rtol, atol=rtol * 1e-2, method=self.integrator)
-        self.plant.reset(v("theta0"), v("dtheta0"), v("phi0"), v("dphi0"))
+        self.plant = PlantSimulator(params, rtol=rtol, atol=rtol * 1e-2, method=self.integrator,
+                                    max_steps=self.max_steps)
+        self.plant.reset(v("theta0"), v("dtheta0"), v("phi0"), v("dphi0"), t0=self.start_time)
         self.failed_message = None
         self._publish()
 
@@ -159,6 +163,34 @@ class FlexibleArmSlave(ModelSlave):
         return {"t": p.t, "y": p.y.tolist(), "E0": p.E0, "first_step": p._first_step,
                 "anchor_path": None if p.anchor_path is None else p.anchor_path.to_dict(),
                 "jacobian": p._jacobian.tolist() if p._jacobian_state[0] == 1 else None}
+
+    def check_model_state(self, state) -> None:
+        if state is None:
+            return
+        p = self.plant
+        ny = 0 if p is None else p.y.size
+        if not isinstance(state, dict) or set(state) != {"t", "y", "E0", "first_step", "anchor_path", "jacobian"}:
+            raise ValueError("the FMU state is not a FlexibleArm plant state")
+        y = np.asarray(state["y"], dtype=float)
+        if y.shape != (ny,) or not np.all(np.isfinite(y)):
+            raise ValueError(f"the FMU state's plant state has {y.size} values, this plant's {ny} (another topology)")
+        for key in ("t", "E0"):
+            if not (isinstance(state[key], (int, float)) and np.isfinite(state[key])):
+                raise ValueError(f"the FMU state's {key} is damaged")
+        dt = state["first_step"]
+        if not (dt is None or (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0)):
+            raise ValueError("the FMU state's step size is damaged")
+        if state["jacobian"] is not None:
+            jac = np.asarray(state["jacobian"], dtype=float)
+            if jac.shape != (ny, ny) or not np.all(np.isfinite(jac)):
+                raise ValueError("the FMU state's Jacobian is damaged")
+        if state["anchor_path"] is not None:
+            path = InterfaceSprings.from_dict(state["anchor_path"])
+            n = self.N_LINKS
+            shapes = {"K": (n,), "C": (n,), "a0": (n, 2), "v0": (n, 2), "acc": (n, 2)}
+            if any(np.shape(getattr(path, k)) != s for k, s in shapes.items()):
+                raise ValueError("the FMU state's interface anchors are another topology's")
+            path.check_finite()
 
     def restore_model_state(self, state) -> None:
         if state is None or self.plant is None:

@@ -1,0 +1,122 @@
+"""The native part of the FMUs: a C compiler from the project's own install, and the FMI guard.
+
+Every flexarm FMU's Linux binary is ``native/fmi2_guard.c`` compiled here: a guard in front of
+pythonfmu's export library that loads Python by itself, enforces the FMI 2.0 state machine and
+checks every argument (see the top of that file). The compiler is, in this order:
+
+1. ``FLEXARM_CC`` (a command, e.g. ``gcc`` or ``zig cc``), if set;
+2. ``zig cc`` from the ``ziglang`` package (a dependency of flexarm), targeting glibc 2.17 so
+   the binary also loads on older Linux distributions than the one it was built on;
+3. ``cc``, ``gcc`` or ``clang`` on the ``PATH``.
+
+The guard is compiled once per source and compiler and cached under
+``$XDG_CACHE_HOME/flexarm/native`` (``~/.cache/flexarm/native``).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent / "native"
+GUARD_SOURCE = HERE / "fmi2_guard.c"
+HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+#: The FMI platform folder the guard is built for (None: no guard on this platform).
+FMI_PLATFORM = {("Linux", "x86_64"): "linux64", ("Linux", "aarch64"): "aarch64-linux"}.get(
+    (platform.system(), platform.machine()))
+
+
+class CompilerNotFound(RuntimeError):
+    """No C compiler: neither ``FLEXARM_CC``, nor the ``ziglang`` package, nor ``cc`` on the PATH."""
+
+
+def _zig_target() -> str | None:
+    arch = {"x86_64": "x86_64", "aarch64": "aarch64"}.get(platform.machine())
+    return None if arch is None else f"{arch}-linux-gnu.2.17"
+
+
+def c_compiler() -> list[str]:
+    """The C compiler command (a list, to which arguments are appended).
+
+    Raises
+    ------
+    CompilerNotFound
+        With what was looked for.
+    """
+    cc = os.environ.get("FLEXARM_CC")
+    if cc:
+        return shlex.split(cc)
+    try:
+        import ziglang  # noqa: F401 - the package's presence is what matters
+
+        target = _zig_target()
+        if target is not None:
+            return [sys.executable, "-m", "ziglang", "cc", "-target", target]
+    except ImportError:
+        pass
+    for name in ("cc", "gcc", "clang"):
+        path = shutil.which(name)
+        if path:
+            return [path]
+    raise CompilerNotFound("no C compiler: install the ziglang package (pip install ziglang), "
+                           "put cc on the PATH, or set FLEXARM_CC")
+
+
+def cache_dir() -> Path:
+    """Where the compiled guard is kept (created on demand)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "flexarm" / "native"
+
+
+def compile_c(sources, output, extra=(), compiler=None, shared=False) -> Path:
+    """Compile C ``sources`` (paths) into ``output`` (a program, or a shared library).
+
+    Raises ``RuntimeError`` with the compiler's messages if it fails.
+    """
+    cc = list(compiler or c_compiler())
+    flags = ["-std=c11", "-O2", "-Wall", f"-I{HERE}"]
+    if shared:
+        # nodelete: a host that unloads the FMU (fmpy does at every fmi2FreeInstance) and loads it
+        # again finds the guard's registries and the loaded model as it left them
+        flags += ["-shared", "-fPIC", "-fvisibility=hidden", "-Wl,-Bsymbolic", "-Wl,-z,nodelete"]
+    cmd = cc + flags + [str(s) for s in sources] + ["-o", str(output)] + list(extra) + ["-ldl", "-lpthread", "-lm"]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"compiling {', '.join(Path(s).name for s in sources)} failed "
+                           f"({' '.join(cmd)}):\n{res.stderr[-4000:]}")
+    return Path(output)
+
+
+def guard_library() -> Path:
+    """The compiled FMI guard for this platform (compiled on first use, then cached).
+
+    Raises
+    ------
+    CompilerNotFound
+        No C compiler (see :func:`c_compiler`).
+    RuntimeError
+        This platform has no guard, or compiling failed.
+    """
+    if FMI_PLATFORM is None:
+        raise RuntimeError(f"the FMI guard is built for Linux only, not {platform.system()} {platform.machine()}")
+    cc = c_compiler()
+    digest = hashlib.sha256()
+    for path in [GUARD_SOURCE] + [HERE / h for h in HEADERS]:
+        digest.update(path.read_bytes())
+    digest.update(" ".join(cc[-3:] if "ziglang" in cc else cc).encode())
+    out = cache_dir() / f"fmi2_guard-{digest.hexdigest()[:16]}.so"
+    if out.is_file():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
+        extra = [] if "ziglang" in cc else ["-Wno-format-truncation"] if "gcc" in Path(cc[0]).name or \
+            Path(cc[0]).name == "cc" else []
+        built = compile_c([GUARD_SOURCE], Path(tmp) / out.name, extra=extra, compiler=cc, shared=True)
+        os.replace(built, out)  # atomic: builds in parallel processes see a whole file or none
+    return out
