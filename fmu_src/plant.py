@@ -18,6 +18,7 @@ from __future__ import annotations
 import ctypes
 import math
 import sys
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,7 +46,7 @@ METHODS = ("DOPRI5", "RADAU5", "LSODA", "Radau", "BDF", "DOP853", "RK45")
 #: The work one :meth:`PlantSimulator.advance` may do: integrator steps (accepted and
 #: rejected). A step that needs more is refused with the state unchanged, so a host that asks
 #: for a huge communication step gets an answer in bounded time.
-DEFAULT_MAX_STEPS = 100_000
+DEFAULT_MAX_STEPS = 20_000
 #: The smallest step :meth:`PlantSimulator.advance` takes, relative to ``max(1 s, |t|)``: below
 #: it the step is not resolved in double precision (and scipy's LSODA does not return).
 MIN_RELATIVE_STEP = 1e-12
@@ -449,12 +450,14 @@ class PlantSimulator:
                                                             self.t + h, rtol=self.rtol, atol=self.atol,
                                                             first_step=first)
             leak = _LsodaWorkArrays.of(solver)
-            while solver.status == "running":
-                if n_taken >= self.max_steps:
-                    raise IntegrationError(self._work_limit_message(h, solver.t))
-                t_prev = solver.t
-                n_taken += 1
-                message = solver.step()
+            with warnings.catch_warnings():  # a failing step says so in its message: no prints to the host
+                warnings.simplefilter("ignore", RuntimeWarning)
+                while solver.status == "running":
+                    if n_taken >= self.max_steps:
+                        raise IntegrationError(self._work_limit_message(h, solver.t))
+                    t_prev = solver.t
+                    n_taken += 1
+                    message = solver.step()
         except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
             raise IntegrationError(f"integration from t = {self.t:.9g} s over h = {h:g} s failed: {exc}") from exc
         finally:

@@ -47,7 +47,9 @@ class FMUInstance:
     name : str
         Instance name (used in messages and logs).
     unzip_dir : str or Path, optional
-        Where to extract; a fresh temporary folder (removed by :meth:`close`) if omitted.
+        Where to extract; a fresh temporary folder (removed by :meth:`close`) if omitted. A
+        folder that already holds the extracted FMU (its ``modelDescription.xml``) is used as
+        it is: instances that share it share the FMU's loaded binary (and its FMU states).
     """
 
     def __init__(self, path, name: str = "fmu", unzip_dir=None):
@@ -56,8 +58,11 @@ class FMUInstance:
         self.md = read_model_description(str(self.path))
         self._own_dir = unzip_dir is None
         # this platform's binaries only: the others are never loaded here
-        self.unzip_dir = extract(str(self.path), unzipdir=None if unzip_dir is None else str(unzip_dir),
-                                 include=_for_this_platform)
+        if unzip_dir is not None and (Path(unzip_dir) / "modelDescription.xml").is_file():
+            self.unzip_dir = str(unzip_dir)
+        else:
+            self.unzip_dir = extract(str(self.path), unzipdir=None if unzip_dir is None else str(unzip_dir),
+                                     include=_for_this_platform)
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.vr = {n: v.valueReference for n, v in self.variables.items()}
         self.log: list[str] = []

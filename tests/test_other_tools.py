@@ -1,9 +1,7 @@
 """The FMUs beyond our own master: fmpy standalone, libcosim, a native C host, FMU state rollback."""
 import os
-import shutil
 import subprocess
 import sys
-import sysconfig
 import zipfile
 from pathlib import Path
 
@@ -120,19 +118,15 @@ def test_simulate_cli_with_the_libcosim_engine(tmp_path):
     assert (out / "results.csv").read_text().startswith("time,")
 
 
-def _libpython():
-    lib = Path(sysconfig.get_config_var("LIBDIR") or "") / (sysconfig.get_config_var("INSTSONAME") or "")
-    return lib if lib.is_file() else None
-
-
-@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
-@pytest.mark.skipif(_libpython() is None, reason="this Python has no shared libpython to preload")
 def test_native_c_host_matches_the_python_host(plant_2x4, tmp_path):
-    import fmpy
+    """A C host that dlopens the FMU's binary with RTLD_LOCAL, with neither LD_PRELOAD nor
+    PYTHONPATH (as OpenModelica, Dymola or Simulink load an FMU): the FMU loads its Python
+    itself, matches the Python host to 1e-12, refuses calls made in the wrong state with
+    fmi2Error, and survives being freed twice. Never skipped: the C compiler is the project's
+    own (ziglang), and a missing one fails here."""
+    from harness.native import compile_c
 
-    exe = tmp_path / "fmi2_host"
-    subprocess.run(["cc", "-O1", "-Wall", "-o", str(exe), str(HERE / "native_host" / "fmi2_host.c"),
-                    f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-ldl"], check=True, capture_output=True)
+    exe = compile_c([HERE / "native_host" / "fmi2_host.c"], tmp_path / "fmi2_host")
     unzip = tmp_path / "fmu"
     with zipfile.ZipFile(plant_2x4) as z:
         z.extractall(unzip)
@@ -141,19 +135,21 @@ def test_native_c_host_matches_the_python_host(plant_2x4, tmp_path):
     start = {"phi0[1,1]": 0.05, "phi0[2,3]": -0.03, "dtheta0[1]": 0.4, "c[2]": 0.0}
     watch = ["theta[1]", "theta[2]", "phi[1,1]", "dphi[2,4]", "x_tip[2]", "E_kin", "E_el", "W_damp", "W_fric"]
     args = [str(exe), str(unzip / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"), md.guid,
-            (unzip / "resources").as_uri(), "50", "1e-3"]
+            (unzip / "resources").as_uri(), "50", "1e-3", "--probe"]
     for k, v in start.items():
         args += ["--set", str(vr[k]), repr(v)]
     for k in watch:
         args += ["--get", str(vr[k])]
-    # What a non-Python host needs (see the README): the Python library preloaded, and the
-    # Python packages (numpy, scipy) on PYTHONPATH.
-    import site
-
-    env = dict(os.environ, LD_PRELOAD=str(_libpython()), PYTHONPATH=os.pathsep.join(site.getsitepackages()))
-    res = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120)
+    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH", "PYTHONHOME")}
+    res = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120, cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    native = np.array([[float(x) for x in line.split(",")] for line in res.stdout.split()])
+    lines = res.stdout.split()
+    probe = [int(x) for x in lines[0].split(",")[1:]]
+    assert probe == [3, 3, 3, 3], (probe, res.stderr)  # fmi2Error each, and the run went on
+    for text in ("fmi2DoStep is not allowed in instantiated", "value reference 999999 is not a variable",
+                 "phi0[1,1] = nan is not finite", "phi0[1,1] is a fixed parameter"):
+        assert text in res.stderr, res.stderr
+    native = np.array([[float(x) for x in line.split(",")] for line in lines[1:]])
     with FMUInstance(plant_2x4, "python") as fmu:
         fmu.initialize(start)
         rows = [np.concatenate([[0.0], fmu.get(watch)])]

@@ -2,9 +2,12 @@
  * through the C API (fmi2Instantiate, fmi2SetupExperiment, initialization, fmi2SetReal, fmi2DoStep,
  * fmi2GetReal, fmi2Terminate, fmi2FreeInstance). Used by tests/test_other_tools.py.
  *
- *   fmi2_host LIBRARY GUID RESOURCE_URI STEPS STEP_SIZE [--set VR VALUE]... [--get VR]...
+ *   fmi2_host LIBRARY GUID RESOURCE_URI STEPS STEP_SIZE [--set VR VALUE]... [--get VR]... [--probe]
  *
  * Prints one CSV line per communication point: the time, then the --get variables.
+ * With --probe it first makes calls a host must not make (fmi2DoStep before initialization, an
+ * unknown value reference, a NaN input, a fixed parameter after initialization), prints
+ * "probe,<status>,..." and goes on; at the end it frees the instance twice.
  * Exit code 0 on success, 1 on an FMI error (the FMU's log goes to stderr).
  */
 #include <dlfcn.h>
@@ -47,13 +50,16 @@ int main(int argc, char **argv) {
     LOAD(fmi2Instantiate) LOAD(fmi2SetupExperiment) LOAD(fmi2EnterInitializationMode)
     LOAD(fmi2ExitInitializationMode) LOAD(fmi2SetReal) LOAD(fmi2GetReal) LOAD(fmi2DoStep)
     LOAD(fmi2Terminate) LOAD(fmi2FreeInstance)
+    fmi2Status probes[4] = {fmi2OK, fmi2OK, fmi2OK, fmi2OK};
 
     int steps = atoi(argv[4]);
     double h = atof(argv[5]);
     fmi2ValueReference set_vr[256], get_vr[256];
     fmi2Real set_val[256], get_val[256];
     size_t n_set = 0, n_get = 0;
+    int probe = 0;
     for (int k = 6; k < argc; k++) {
+        if (!strcmp(argv[k], "--probe")) { probe = 1; continue; }
         if (!strcmp(argv[k], "--set") && k + 2 < argc && n_set < 256) {
             set_vr[n_set] = (fmi2ValueReference)strtoul(argv[k + 1], NULL, 10);
             set_val[n_set++] = strtod(argv[k + 2], NULL);
@@ -68,10 +74,22 @@ int main(int argc, char **argv) {
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
     fmi2Component c = fmi2Instantiate("native", fmi2CoSimulation, argv[2], argv[3], &cb, fmi2False, fmi2True);
     if (!c) { fprintf(stderr, "fmi2Instantiate failed\n"); return 1; }
+    if (probe) probes[0] = fmi2DoStep(c, 0.0, h, fmi2True);  /* before initialization */
     CHECK(fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2True, steps * h));
     CHECK(fmi2EnterInitializationMode(c));
+    if (probe && n_set) {
+        fmi2Real nan = 0.0 / 0.0;
+        probes[1] = fmi2SetReal(c, set_vr, 1, &nan);          /* not finite */
+    }
     if (n_set) CHECK(fmi2SetReal(c, set_vr, n_set, set_val));
     CHECK(fmi2ExitInitializationMode(c));
+    if (probe && n_set) {
+        fmi2ValueReference bad_vr = 999999;
+        fmi2Real v = 0.0;
+        probes[2] = fmi2GetReal(c, &bad_vr, 1, &v);           /* no such variable */
+        probes[3] = fmi2SetReal(c, set_vr, 1, set_val);       /* a fixed parameter, after initialization */
+        printf("probe,%d,%d,%d,%d\n", (int)probes[0], (int)probes[1], (int)probes[2], (int)probes[3]);
+    }
     double t = 0.0;
     for (int k = 0; k <= steps; k++) {
         if (k > 0) {
@@ -85,5 +103,6 @@ int main(int argc, char **argv) {
     }
     CHECK(fmi2Terminate(c));
     fmi2FreeInstance(c);
+    if (probe) fmi2FreeInstance(c); /* freed twice: must be ignored */
     return 0;
 }

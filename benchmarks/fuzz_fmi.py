@@ -1,0 +1,56 @@
+"""Fuzz both FMUs with random FMI call sequences, each in its own process, and print the counts.
+
+    python benchmarks/fuzz_fmi.py [--sequences 2000] [--first-seed 0] [--ops 60] [--workers 2]
+
+Half the sequences go to the plant (FlexibleArm_2x4), half to the controller
+(EnergyController_2x4); a FlexibleArm_1x3 supplies FMU states of another FMU. Outcomes: ok, crash,
+hang (no answer within --timeout s), nan (a non-finite Real with fmi2OK), poisoned (the host's
+environment or signal handlers changed). Exit code 1 if any sequence was not ok.
+"""
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from harness.build import build_controller, build_plant  # noqa: E402
+from harness.fmi_fuzz import campaign, extracted  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sequences", type=int, default=2000)
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--ops", type=int, default=60, help="calls per sequence (default 60)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--timeout", type=float, default=120.0)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="flexarm_fuzz_") as tmp:
+        tmp = Path(tmp)
+        other = extracted(build_plant(1, 3, "paper", tmp), tmp / "other")
+        targets = {"plant": (extracted(build_plant(2, 4, "paper", tmp), tmp / "plant"), other),
+                   "controller": (extracted(build_controller(2, 4, "paper", tmp), tmp / "controller"), other)}
+        per = args.sequences // 2
+        seeds = range(args.first_seed, args.first_seed + per)
+        t0 = time.perf_counter()
+
+        def progress(done, total):
+            if done % 50 == 0 or done == total:
+                print(f"\r  {done}/{total} sequences, {time.perf_counter() - t0:.0f} s", end="", file=sys.stderr,
+                      flush=True)
+
+        r = campaign(targets, seeds, workers=args.workers, n_ops=args.ops, timeout=args.timeout, progress=progress)
+    print(file=sys.stderr)
+    print(f"seeds {seeds.start}..{seeds.stop - 1} on each FMU, {args.ops} calls per sequence, "
+          f"{r['calls']} calls, {r['seconds']:.0f} s")
+    for name, counts in r["counts"].items():
+        print(f"{name:>10}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    for f in r["failures"][:20]:
+        print(f"  {f['fmu']} seed {f['seed']}: {f['outcome']}: {f['detail'][:400]}")
+    return 1 if r["failures"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
