@@ -184,6 +184,16 @@ class PlantInputs:
             self.interface.check_finite()
 
 
+def memory_estimate(n_links: int, n_segments: int) -> int:
+    """About how many bytes one :class:`PlantSimulator` of this topology allocates: its dense
+    arrays (the coordinate maps and mass-matrix constants of :class:`ArmModel`, the carried
+    Jacobian, RADAU5's real and complex Newton matrices). For the size checks of a build."""
+    nq = n_links * (n_segments + 1)
+    ny = 2 * nq + n_links + 5
+    n_red = nq + n_links
+    return 8 * (8 * nq * nq + ny * ny + 3 * n_red * n_red)
+
+
 class _LsodaWorkArrays:
     """Works around a reference leak of scipy 1.17's LSODA (1.16 does not have it).
 

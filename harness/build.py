@@ -62,13 +62,42 @@ def topology_tag(n_links: int, n_segments: int, discretization: str = "paper") -
     return tag
 
 
-def _check_topology(n_links, n_segments, discretization):
+#: The most springs (n_links x n_segments) of an arm flexarm builds, and above how many it warns.
+MAX_SPRINGS = 4096
+WARN_SPRINGS = 512
+
+
+class TopologyWarning(UserWarning):
+    """A topology large enough to take much memory and time (the message says how much)."""
+
+
+def _physical_memory() -> int | None:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_topology(n_links, n_segments, discretization):
+    """Refuse a topology that is not one, or too large for this machine; warn for a large one."""
+    from fmu_src.plant import memory_estimate
+
     for name, v in (("n_links", n_links), ("n_segments", n_segments)):
-        if isinstance(v, bool) or int(v) != v or v < 1:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v or v < 1:
             raise ParameterError(name, v, "must be an integer >= 1")
     if discretization not in DISCRETIZATIONS:
         raise ParameterError("discretization", discretization,
                              f"must be one of {', '.join(DISCRETIZATIONS)}")
+    springs = int(n_links) * int(n_segments)
+    mem = memory_estimate(int(n_links), int(n_segments))
+    ram = _physical_memory()
+    size = f"{int(n_links)} x {int(n_segments)} = {springs} springs, about {mem / 2 ** 30:.2f} GiB for the plant's arrays"
+    if springs > MAX_SPRINGS or (ram is not None and mem > ram / 2):
+        raise ParameterError("n_segments", n_segments, f"is too large: {size} (at most {MAX_SPRINGS} springs, "
+                             "and half of this machine's memory)")
+    if springs > WARN_SPRINGS or mem > 2 ** 30:
+        warnings.warn(f"a large arm: {size}; expect a long build and long runs (2 x 64 took about 140 s per "
+                      "simulated second with RADAU5 here)", TopologyWarning, stacklevel=3)
 
 
 class GuardMissingWarning(UserWarning):
@@ -168,7 +197,7 @@ def _build(script_name: str, script: str, out_dir: Path) -> Path:
 
 def _build_model(model: str, module: str, n_links, n_segments, discretization, out_dir) -> Path:
     """Build ``<model>_<tag>.fmu`` from the slave module ``fmu_src.slaves.<module>``."""
-    _check_topology(n_links, n_segments, discretization)
+    check_topology(n_links, n_segments, discretization)
     name = f"{model}_{topology_tag(n_links, n_segments, discretization)}"
     script = _SLAVE_TEMPLATE.format(model=model, module=module, n_links=int(n_links),
                                     n_segments=int(n_segments), discretization=discretization)

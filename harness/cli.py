@@ -1,18 +1,45 @@
-"""The ``flexarm`` command line: a thin layer over the harness API."""
+"""The ``flexarm`` command line: a thin layer over the harness API.
+
+Exit codes: 0 success, 1 checks failed (``verify``), 2 bad input or a refused package,
+3 simulation failed or unstable, 130 interrupted (Ctrl-C; partial results kept). Bad input is
+reported as one line, ``flexarm: error: ...``, never as a Python traceback.
+"""
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
+import warnings
+from pathlib import Path
 
 from fmu_src.parameters import DISCRETIZATIONS, ParameterError
+
+
+class UsageError(ValueError):
+    """Bad input from the command line (a path, a value); the message is one line."""
+
+
+def _output_folder(path: str, option: str = "--out") -> Path:
+    """``path`` as a folder this user can write (created if needed), or :class:`UsageError`."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{option} {path}: is a file, not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=p, prefix=".flexarm_write_test_"):
+            pass
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: cannot write there ({exc.strerror or exc})") from None
+    return p
 
 
 def _cmd_build(args) -> int:
     from harness.build import build_system
 
-    paths = build_system(args.links, args.segments, args.discretization, args.out)
+    out = _output_folder(args.out)
+    paths = build_system(args.links, args.segments, args.discretization, out)
     # The interface system reuses the same two FMUs, connected by their interface variables.
-    paths["ssp_interface"] = build_system(args.links, args.segments, args.discretization, args.out,
+    paths["ssp_interface"] = build_system(args.links, args.segments, args.discretization, out,
                                           reuse=True, kind="interface")["ssp"]
     for p in paths.values():
         print(p)
@@ -22,7 +49,7 @@ def _cmd_build(args) -> int:
 def _cmd_verify(args) -> int:
     from harness.verify import run_verification
 
-    summary = run_verification(out_dir=args.out, quick=args.quick, progress=not args.quiet)
+    summary = run_verification(out_dir=_output_folder(args.out), quick=args.quick, progress=not args.quiet)
     return 0 if summary["passed"] else 1
 
 
@@ -41,7 +68,7 @@ def _parse_set(items):
 
 
 def _cmd_simulate(args) -> int:
-    from harness.master import CoSimulationError
+    from harness.master import CoSimulationError, CoSimulationInterrupted
     from harness.scenarios import run_scenario
 
     overrides = _parse_set(args.set)
@@ -49,14 +76,19 @@ def _cmd_simulate(args) -> int:
         value = getattr(args, name)
         if value is not None:
             overrides[name] = value
+    out = _output_folder(args.out)
     try:
-        summary = run_scenario(args.scenario, args.out, step=args.step, coupling=args.coupling,
+        summary = run_scenario(args.scenario, out, step=args.step, coupling=args.coupling,
                                output_interval=args.output_interval, engine=args.engine,
                                progress=not args.quiet, n_segments=args.segments, **overrides)
     except CoSimulationError as exc:
-        print(f"flexarm: simulation failed: {exc}", file=sys.stderr)
-        if exc.csv_path is not None:
-            print(f"flexarm: results up to t = {exc.time:.9g} s kept in {exc.csv_path}", file=sys.stderr)
+        kept = ""
+        if exc.csv_path is not None and exc.result is not None and len(exc.result):
+            kept = f"; results up to t = {float(exc.result['time'][-1]):.9g} s kept in {exc.csv_path}"
+        if isinstance(exc, CoSimulationInterrupted):
+            print(f"flexarm: {exc}{kept}", file=sys.stderr)
+            return 130
+        print(f"flexarm: simulation failed: {exc}{kept}", file=sys.stderr)
         return 3
     phi = summary["max_abs_phi_deg"]
     print(f"{args.scenario}: max |phi_11| = {phi['phi[1,1]']:.4f} deg, max tip error "
@@ -66,7 +98,7 @@ def _cmd_simulate(args) -> int:
 
 
 def make_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="flexarm", description=__doc__)
+    parser = argparse.ArgumentParser(prog="flexarm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     b = sub.add_parser("build", help="build the two FMUs of one topology and the system .ssp files "
@@ -96,8 +128,9 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--engine", choices=("fmpy", "libcosim", "reference"), default="fmpy",
                    help="fmpy: the FMUs on the project's master; libcosim: the same .ssp in DNV's "
                         "libcosim (Jacobi); reference: the monolithic ODE")
-    s.add_argument("--output-interval", type=float, default=DEFAULT_OUTPUT_INTERVAL,
-                   help=f"recording interval in s (default {DEFAULT_OUTPUT_INTERVAL:g})")
+    s.add_argument("--output-interval", type=float, default=None,
+                   help=f"recording interval in s (default: the step's smallest multiple that is at "
+                        f"least {DEFAULT_OUTPUT_INTERVAL:g} s)")
     s.add_argument("--Kc", type=float, default=None, help="virtual stiffness, N/m")
     s.add_argument("--Cc", type=float, default=None, help="virtual damping, N s/m")
     s.add_argument("--T-task", dest="T_task", type=float, default=None, help="task time, s")
@@ -117,13 +150,33 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"flexarm: warning: {message}", file=sys.stderr)
+
+
 def main(argv=None) -> int:
+    from harness.package import PackageError
+
     args = make_parser().parse_args(argv)
+    old_show = warnings.showwarning
+    warnings.showwarning = _show_warning  # warnings for users, in one line
     try:
         return args.func(args)
-    except (ParameterError, ValueError) as exc:
+    except (ParameterError, PackageError, UsageError, ValueError) as exc:
         print(f"flexarm: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("flexarm: interrupted", file=sys.stderr)
+        return 130
+    except MemoryError:
+        print("flexarm: error: out of memory (a smaller topology or a shorter run?)", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"flexarm: error:{where}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    finally:
+        warnings.showwarning = old_show
 
 
 if __name__ == "__main__":  # pragma: no cover

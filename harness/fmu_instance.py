@@ -12,9 +12,11 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract, platform, read_model_description
+from fmpy import platform, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+from .package import check_fmu, extract
 
 _STATUS = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
 
@@ -55,14 +57,15 @@ class FMUInstance:
     def __init__(self, path, name: str = "fmu", unzip_dir=None):
         self.path = Path(path)
         self.name = name
-        self.md = read_model_description(str(self.path))
         self._own_dir = unzip_dir is None
-        # this platform's binaries only: the others are never loaded here
         if unzip_dir is not None and (Path(unzip_dir) / "modelDescription.xml").is_file():
             self.unzip_dir = str(unzip_dir)
         else:
-            self.unzip_dir = extract(str(self.path), unzipdir=None if unzip_dir is None else str(unzip_dir),
-                                     include=_for_this_platform)
+            # an FMU from anyone: its members and model description checked before anything is
+            # extracted (harness.package); this platform's binaries only, the others are never loaded
+            check_fmu(self.path)
+            self.unzip_dir = str(extract(self.path, unzip_dir, include=_for_this_platform))
+        self.md = read_model_description(str(Path(self.unzip_dir) / "modelDescription.xml"))
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.vr = {n: v.valueReference for n, v in self.variables.items()}
         self.log: list[str] = []

@@ -25,10 +25,13 @@ stop being finite, or a ``monitor`` that returns a message, end the run with
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
+import signal
 import sys
 import tempfile
+import threading
 import time as _time
 from pathlib import Path
 
@@ -65,6 +68,88 @@ class CoSimulationError(RuntimeError):
 
 class CoSimulationUnstable(CoSimulationError):
     """The coupled system diverged (non-finite values, or the monitor's criterion)."""
+
+
+class CoSimulationInterrupted(CoSimulationError):
+    """The user stopped the run (Ctrl-C, SIGINT); what was recorded up to then is kept."""
+
+
+@contextlib.contextmanager
+def interruptible():
+    """While a run lasts, Ctrl-C (SIGINT) only asks it to stop: ``flag["set"]`` becomes True and
+    the engine stops after the current macro step. The FMUs are never interrupted inside a call
+    (a KeyboardInterrupt raised in an FMU's Python is an error there). Outside the main thread,
+    signals are not this run's business: the flag stays False."""
+    flag = {"set": False}
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum, frame):
+        flag["set"] = True
+
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+class Recorder:
+    """The rows of a run: kept in memory, streamed into a CSV file, checked as they come.
+
+    ``add(t, row)`` (``row`` the values of ``columns``, ``time`` first) raises
+    :class:`CoSimulationUnstable` when a value is not finite or ``monitor(t, row_dict)`` returns a
+    reason; ``failure(...)`` makes any :class:`CoSimulationError` with the rows so far. ``what``
+    describes the run in messages (``coupling jacobi, step 0.001 s``)."""
+
+    def __init__(self, columns=(), csv_path=None, monitor=None, what: str = ""):
+        self.monitor, self.what = monitor, what
+        self.rows: list = []
+        self.columns, self.csv_path = list(columns), None
+        self._fh = self._writer = None
+        if csv_path is not None:
+            self.open(csv_path)
+
+    def open(self, csv_path) -> None:
+        """Stream the rows from now on into the CSV file ``csv_path`` (header first)."""
+        self.csv_path = Path(csv_path) if csv_path is not None else None
+        if self.csv_path is not None:
+            self.csv_path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = open(self.csv_path, "w", newline="")
+            self._writer = csv.writer(self._fh)
+            self._writer.writerow(self.columns)
+
+    def result(self) -> np.ndarray:
+        return rows_to_result(self.rows, self.columns)
+
+    def failure(self, exc_type, message, t, component=None, call=None, log=None):
+        if self._fh is not None:
+            self._fh.flush()
+        return exc_type(message, result=self.result(), time=t, component=component, call=call, log=log,
+                        csv_path=self.csv_path)
+
+    def add(self, t, row) -> None:
+        self.rows.append(row)
+        if self._writer is not None:
+            self._writer.writerow([repr(float(x)) for x in row])
+            if len(self.rows) % 200 == 0:
+                self._fh.flush()
+        if not np.all(np.isfinite(row)):
+            bad = self.columns[int(np.argmax(~np.isfinite(np.asarray(row, float))))]
+            raise self.failure(CoSimulationUnstable, f"co-simulation diverged: {bad} is not finite at "
+                                                     f"t = {t:.9g} s ({self.what})", t)
+        if self.monitor is not None:
+            values = row.tolist() if isinstance(row, np.ndarray) else list(row)
+            reason = self.monitor(t, dict(zip(self.columns, values)))
+            if reason:
+                raise self.failure(CoSimulationUnstable, f"co-simulation unstable at t = {t:.9g} s "
+                                                         f"({self.what}): {reason}", t)
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
 
 
 def rows_to_result(rows, columns) -> np.ndarray:
@@ -136,21 +221,10 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
 
     names = list(system.components)
     fmus: dict[str, FMUInstance] = {}
-    rows: list[np.ndarray] = []
-    columns: list[str] = []
-    writer = fh = None
-    csv_path = Path(csv_path) if csv_path is not None else None
-
-    def result():
-        return rows_to_result(rows, columns)
-
-    def fail(exc_type, message, t, component=None, call=None, log=None):
-        if fh is not None:
-            fh.flush()
-        return exc_type(message, result=result(), time=t, component=component, call=call,
-                        log=log, csv_path=csv_path)
-
+    rec = Recorder(monitor=monitor, what=f"coupling {coupling}, step {step:g} s")
     t = t0
+    stop = contextlib.ExitStack()
+    interrupted = stop.enter_context(interruptible())
     try:
         try:
             for c in names:
@@ -170,7 +244,7 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
             outputs = {c: [v.name for v in fmus[c].md.modelVariables if v.causality == "output"
                            and v.type == "Real"] for c in names}
             readers = {c: fmus[c].real_reader(outputs[c]) for c in names if outputs[c]}
-            columns = ["time"] + [f"{c}.{v}" for c in names for v in outputs[c]]
+            rec.columns = ["time"] + [f"{c}.{v}" for c in names for v in outputs[c]]
 
             # ---- initialization
             for c in names:
@@ -187,31 +261,14 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
             for src, dst, read, write, _ in links:
                 write(read())
         except FMUError as exc:
-            raise fail(CoSimulationError, f"initialization failed: {exc}", t0, exc.instance, exc.call,
-                       exc.log) from None
+            raise rec.failure(CoSimulationError, f"initialization failed: {exc}", t0, exc.instance, exc.call,
+                              exc.log) from None
 
-        if csv_path is not None:
-            csv_path.parent.mkdir(parents=True, exist_ok=True)
-            fh = open(csv_path, "w", newline="")
-            writer = csv.writer(fh)
-            writer.writerow(columns)
+        rec.open(csv_path)  # once initialization succeeded
+        stop.callback(rec.close)
 
         def record(t):
-            row = np.concatenate([[t]] + [readers[c]() for c in names if c in readers])
-            rows.append(row)
-            if writer is not None:
-                writer.writerow([repr(float(x)) for x in row])
-                if len(rows) % 200 == 0:
-                    fh.flush()
-            if not np.all(np.isfinite(row)):
-                bad = columns[int(np.argmax(~np.isfinite(row)))]
-                raise fail(CoSimulationUnstable, f"co-simulation diverged: {bad} is not finite at "
-                                                 f"t = {t:.9g} s (coupling {coupling}, step {step:g} s)", t)
-            if monitor is not None:
-                reason = monitor(t, dict(zip(columns, row.tolist())))
-                if reason:
-                    raise fail(CoSimulationUnstable, f"co-simulation unstable at t = {t:.9g} s "
-                                                     f"(coupling {coupling}, step {step:g} s): {reason}", t)
+            rec.add(t, np.concatenate([[t]] + [readers[c]() for c in names if c in readers]))
 
         record(t0)
         wall0 = last_print = _time.perf_counter()
@@ -245,14 +302,17 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
                         spent[step_keys[c]] += b - a
                         spent["exchange"] += clock() - b
             except FMUError as exc:
-                raise fail(CoSimulationError, f"co-simulation failed: {exc}", t, exc.instance, exc.call,
-                           exc.log) from None
+                raise rec.failure(CoSimulationError, f"co-simulation failed: {exc}", t, exc.instance, exc.call,
+                                  exc.log) from None
             if timings is not None:
                 timings.update(spent, steps=k + 1)
             if (k + 1) % every == 0 or k + 1 == n_steps:
                 a = clock()
                 record(t0 + (k + 1) * step)
                 spent["record"] += clock() - a
+            if interrupted["set"]:
+                tn = t0 + (k + 1) * step
+                raise rec.failure(CoSimulationInterrupted, f"interrupted at t = {tn:.9g} s", tn)
             if progress:
                 now = _time.perf_counter()
                 if now - last_print > 1.0 or k + 1 == n_steps:
@@ -265,12 +325,11 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
                         print(f"\r  t = {tn:.4f} / {stop_time:g} s  ({100 * frac:5.1f} %), "
                               f"{now - wall0:6.1f} s wall", end="" if k + 1 < n_steps else "\n",
                               file=sys.stderr, flush=True)
-        return result()
+        return rec.result()
     finally:
-        if progress is True and rows and rows[-1][0] < stop_time - 0.5 * step:
+        if progress is True and rec.rows and rec.rows[-1][0] < stop_time - 0.5 * step:
             print(file=sys.stderr)
-        if fh is not None:
-            fh.close()
+        stop.close()
         for f in fmus.values():
             f.close()
         if tmp is not None:

@@ -33,8 +33,17 @@ from fmu_src.trajectory import LOOP, STRAIGHT, Trajectory
 #: Communication step (s) of the scenarios unless overridden: see the README's
 #: step study (max |phi_11| changes by far less than 0.5 % when it is halved).
 DEFAULT_STEP = 5e-5
-#: Recording interval (s) of results.csv.
+#: Recording interval (s) of results.csv, when the step is at most that (see :func:`output_interval_for`).
 DEFAULT_OUTPUT_INTERVAL = 1e-3
+
+
+def output_interval_for(step: float) -> float:
+    """The recording interval that goes with a communication step (s): the smallest whole
+    multiple of ``step`` that is at least :data:`DEFAULT_OUTPUT_INTERVAL` (``step`` itself for
+    steps of 1e-3 s and more)."""
+    if not (math.isfinite(step) and step > 0):
+        raise ParameterError("step", step, "must be > 0 and finite")
+    return max(1, math.ceil(DEFAULT_OUTPUT_INTERVAL / step - 1e-9)) * step
 
 
 @dataclass
@@ -102,6 +111,9 @@ def make_scenario(name: str, **overrides) -> Scenario:
                 raise ParameterError(k, v, "is not a scenario field or plant parameter")
             plant[k] = v
     sc = replace(base, plant=plant, **fields)
+    from harness.build import check_topology
+
+    check_topology(2, sc.n_segments, sc.discretization)  # before anything of that size is made
     sc.arm_parameters()  # validate now, naming the parameter
     sc.trajectory_model()
     for k in ("Kc", "Cc", "T_task", "stop_time"):
@@ -232,21 +244,25 @@ def summarize(result, scenario: Scenario, run_time: float, extra: dict | None = 
 
 
 def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str = "gauss-seidel",
-                 output_interval: float = DEFAULT_OUTPUT_INTERVAL, engine: str = "fmpy",
+                 output_interval: float | None = None, engine: str = "fmpy",
                  build_dir=None, progress=False, figures: bool = True, **overrides) -> dict:
     """Run a paper scenario and write ``results.csv``, ``summary.json`` and the figures into ``out_dir``.
 
     ``engine`` is ``"fmpy"`` (the project's master on the FMUs), ``"libcosim"``
-    (the same ``.ssp`` in DNV's libcosim, Jacobi coupling, no energy monitor) or
-    ``"reference"`` (the monolithic ODE, no FMI). ``overrides`` go to
-    :func:`make_scenario`. Returns the summary. Raises
-    :class:`harness.master.CoSimulationError` (with the results kept on disk)
-    when the run fails or goes unstable; ``summary.json`` then records the failure.
+    (the same ``.ssp`` in DNV's libcosim, Jacobi coupling) or ``"reference"`` (the
+    monolithic ODE, no FMI); both co-simulation engines stop an unstable run with the
+    same :func:`energy_monitor`. ``output_interval`` (s) defaults to
+    :func:`output_interval_for` the step. ``overrides`` go to :func:`make_scenario`.
+    Returns the summary. Raises :class:`harness.master.CoSimulationError` (with the
+    results kept on disk) when the run fails, goes unstable or is interrupted;
+    ``summary.json`` then records the failure.
     """
     from harness.build import build_system, topology_tag
-    from harness.master import CoSimulationError, cosimulate
+    from harness.master import CoSimulationError, CoSimulationInterrupted, cosimulate
 
     sc = make_scenario(name, **overrides)
+    if output_interval is None:
+        output_interval = output_interval_for(step)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / "results.csv"
@@ -273,14 +289,15 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
             if engine == "libcosim":
                 from harness.libcosim_engine import cosimulate_libcosim
                 result = cosimulate_libcosim(paths["ssp"], sc.stop_time, step, output_interval=output_interval,
-                                             csv_path=csv_path, progress=progress)
+                                             csv_path=csv_path, progress=progress, monitor=energy_monitor(Kc=sc.Kc))
             else:
                 result = cosimulate(paths["ssp"], sc.stop_time, step, coupling=base,
                                     output_interval=output_interval, csv_path=csv_path,
                                     progress=progress, monitor=energy_monitor(Kc=sc.Kc))
         except CoSimulationError as exc:
-            summary = {"scenario": sc.name, "failed": True, "error": str(exc), "failed_at_s": exc.time,
-                       "results": str(csv_path), "run_time_s": time.perf_counter() - t0, **extra}
+            summary = {"scenario": sc.name, "failed": True, "interrupted": isinstance(exc, CoSimulationInterrupted),
+                       "error": str(exc), "failed_at_s": exc.time, "results": str(csv_path),
+                       "run_time_s": time.perf_counter() - t0, **extra}
             (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
             raise
     else:

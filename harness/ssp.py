@@ -1,5 +1,8 @@
 """SSP 1.0 system packages: write and read ``.ssp`` files (knows nothing about arms).
 
+Reading goes through :mod:`harness.package`: a package from anyone is checked before anything of
+it is extracted.
+
 An ``.ssp`` is a zip with ``SystemStructure.ssd`` at its root and the FMUs in
 ``resources/``. The ssd written here lists one ``ssd:Component`` per FMU with
 its connectors, the parameter values as an inline ``ssv:ParameterSet`` in
@@ -130,28 +133,64 @@ def _value(pe):
     raise ValueError(f"parameter {pe.get('name')!r} has no supported value element")
 
 
-def read_ssp(path, extract_to) -> SystemDescription:
-    """Read an ``.ssp`` (extracted into ``extract_to``); component paths point into it."""
-    path, extract_to = Path(path), Path(extract_to)
-    with zipfile.ZipFile(path) as z:
-        z.extractall(extract_to)
-    root = ET.parse(extract_to / "SystemStructure.ssd").getroot()
+def read_ssp(path, extract_to=None) -> SystemDescription:
+    """Read an ``.ssp`` received from anyone: checked and extracted into ``extract_to`` (a new
+    private folder if None) by :mod:`harness.package`; component paths point into it.
+
+    Raises :class:`harness.package.PackageError` (one line, naming the member or rule) for a
+    package that is refused: unsafe members, XML with a DTD or entities, no ``SystemStructure.ssd``,
+    a component whose source is not an FMU inside the package, a connection to a component or
+    variable that does not exist."""
+    from .package import PackageError, check_fmu, check_xml_members, extract, parse_xml, resolve_source
+
+    path = Path(path)
+    label = path.name
+    folder = extract(path, extract_to, label=label)
+    ssd = folder / "SystemStructure.ssd"
+    if not ssd.is_file():
+        raise PackageError(f"{label}: has no SystemStructure.ssd at its root (not an SSP package)")
+    check_xml_members(folder, label)
+    root = parse_xml(ssd, f"{label}: SystemStructure.ssd")
     sysel = root.find("ssd:System", NS)
-    if sysel is None:
-        raise ValueError(f"{path}: SystemStructure.ssd has no ssd:System")
-    components, parameters = {}, {}
-    for comp in sysel.find("ssd:Elements", NS).findall("ssd:Component", NS):
+    elements = None if sysel is None else sysel.find("ssd:Elements", NS)
+    if elements is None:
+        raise PackageError(f"{label}: SystemStructure.ssd has no ssd:System with ssd:Elements")
+    components, parameters, variables = {}, {}, {}
+    for comp in elements.findall("ssd:Component", NS):
         cname = comp.get("name")
-        components[cname] = extract_to / comp.get("source")
+        if not cname or cname in components:
+            raise PackageError(f"{label}: a component has no name, or its name {cname!r} appears twice")
+        fmu = resolve_source(label, cname, comp.get("source"), folder)
+        variables[cname] = set(check_fmu(fmu, label=f"{label}: {fmu.relative_to(folder.resolve()).as_posix()}"))
+        components[cname] = fmu
         params = {}
         for pe in comp.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
                                "ssv:ParameterSet/ssv:Parameters/ssv:Parameter", NS):
-            params[pe.get("name")] = _value(pe)
+            try:
+                params[pe.get("name")] = _value(pe)
+            except (TypeError, ValueError) as exc:
+                raise PackageError(f"{label}: component {cname!r}: parameter {pe.get('name')!r}: {exc}") from None
+        unknown = [n for n in params if n not in variables[cname]]
+        if unknown:
+            raise PackageError(f"{label}: component {cname!r} has no variable {unknown[0]!r} (a parameter binding)")
         parameters[cname] = params
-    connections = [Connection(c.get("startElement"), c.get("startConnector"),
-                              c.get("endElement"), c.get("endConnector"))
-                   for c in sysel.findall("ssd:Connections/ssd:Connection", NS)]
+    if not components:
+        raise PackageError(f"{label}: SystemStructure.ssd has no components")
+    connections = []
+    for c in sysel.findall("ssd:Connections/ssd:Connection", NS):
+        con = Connection(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
+        for el, var in ((con.start_element, con.start_connector), (con.end_element, con.end_connector)):
+            if el not in components:
+                raise PackageError(f"{label}: connection {con.start_element}.{con.start_connector} -> "
+                                   f"{con.end_element}.{con.end_connector}: no component {el!r}")
+            if var not in variables[el]:
+                raise PackageError(f"{label}: connection {con.start_element}.{con.start_connector} -> "
+                                   f"{con.end_element}.{con.end_connector}: component {el!r} has no variable {var!r}")
+        connections.append(con)
     de = root.find("ssd:DefaultExperiment", NS)
-    start = float(de.get("startTime", 0.0)) if de is not None else 0.0
-    stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None
+    try:
+        start = float(de.get("startTime", 0.0)) if de is not None else 0.0
+        stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None
+    except ValueError as exc:
+        raise PackageError(f"{label}: ssd:DefaultExperiment: {exc}") from None
     return SystemDescription(root.get("name"), components, parameters, connections, start, stop)

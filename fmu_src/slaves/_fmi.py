@@ -25,6 +25,7 @@ logged, since pythonfmu 0.7.0 ignores the return value of most callbacks.
 """
 from __future__ import annotations
 
+import _thread
 import ctypes
 import functools
 import json
@@ -125,6 +126,15 @@ def _never_raises(fallback):
         def call(self, *args):
             try:
                 return method(self, *args)
+            except KeyboardInterrupt:
+                # A Python host's Ctrl-C landed in this FMU's code: the call does nothing (a step
+                # leaves the state as it was), and the interruption goes back to the host.
+                _thread.interrupt_main()
+                try:
+                    self.log(f"{method.__name__} interrupted (Ctrl-C): nothing was done", Fmi2Status.error)
+                except Exception:  # noqa: BLE001
+                    pass
+                return fallback(self, *args)
             except Exception as exc:  # noqa: BLE001 - nothing may escape into pythonfmu
                 try:
                     self.log(f"{method.__name__} failed: {exc}", Fmi2Status.error)
