@@ -35,18 +35,32 @@ class ClosedLoopSimulator:
         Tolerances of the integrator (the loop is stiff: the virtual springs).
     method : str
         A stiff ``solve_ivp`` method (``Radau``, ``LSODA``, ``BDF``).
+    measured : bool
+        Evaluate the law as the controller FMU does, from the measured joint and spring
+        angles (compiled where numba is), rather than in the plant's coordinates.
     """
 
     def __init__(self, plant: PlantSimulator, controller: EnergyController,
-                 rtol: float = 1e-9, atol: float = 1e-11, method: str = "LSODA"):
+                 rtol: float = 1e-9, atol: float = 1e-11, method: str = "LSODA", measured: bool = False):
         self.plant, self.controller = plant, controller
         self.rtol, self.atol, self.method = rtol, atol, method
+        self.measured = bool(measured)
         self.n_plant = plant.y.size
+
+    def _actions(self, q, dq, t):
+        """The law as the controller FMU evaluates it (``measured``: from the joint and spring
+        angles and rates, :meth:`EnergyController.actions`, compiled where numba is), or in the
+        plant's coordinates (:meth:`EnergyController.generalized_forces`)."""
+        ctrl, m = self.controller, self.plant.model
+        if self.measured:
+            n = m.n_links
+            return ctrl.actions(q[:n], dq[:n], m.spring_angles(q), m.spring_angles(dq), t)
+        return ctrl.generalized_forces(q, dq, t)[1]
 
     def rhs(self, t, y):
         pl = self.plant
         q, dq = y[pl._sl_q], y[pl._sl_dq]
-        Q, acts = self.controller.generalized_forces(q, dq, t)
+        acts = self._actions(q, dq, t)
         inputs = PlantInputs(acts.tau, acts.M)
         out = np.empty_like(y)
         out[:self.n_plant] = pl.rhs(t, y[:self.n_plant], inputs)
@@ -77,7 +91,7 @@ class ClosedLoopSimulator:
             y = sol.y[:, k]
             pl.y, pl.t = y[:self.n_plant].copy(), float(t)
             plant_rows.append(pl.outputs())
-            acts = ctrl.generalized_forces(pl.q, pl.dq, t)[1]
+            acts = self._actions(pl.q, pl.dq, t)
             acc = ctrl.trajectory.desired_acceleration(t)
             ctrl_rows.append({"tau": acts.tau, "M": acts.M, "x_des": acts.x_des[:, 0],
                               "y_des": acts.x_des[:, 1], "U_c": acts.U_c, "P_plant": acts.P_plant,

@@ -76,20 +76,35 @@ def check_energy_balance(result, limit: float = 1e-6, prefix: str = "",
                  f"max |residual| {abs(r[k]):.3g} J at t = {result['time'][k]:.4g} s; throughput {scale:.4g} J")
 
 
+def _relative_margin(result, margin, reference, tol):
+    """``min_{t > 0} margin / reference`` over the rows where ``reference`` (the energy dissipated
+    or released so far) is above 100 ``tol``: at t = 0 both are 0 by construction, and just after
+    it their ratio is round-off. Returns ``(value, row)``; (0, last row) if there is no such row."""
+    t = np.asarray(result["time"], float)
+    rows = np.flatnonzero((t > t[0]) & (np.abs(reference) > 100 * tol))
+    if rows.size == 0:
+        return 0.0, t.size - 1
+    ratio = margin[rows] / np.abs(reference[rows])
+    k = int(np.argmin(ratio))
+    return float(ratio[k]), int(rows[k])
+
+
 def check_passivity(result, prefix: str = "", rel_tol: float = 1e-6,
                     name: str = "plant passivity") -> Check:
-    """Supplied work never below the change of stored energy: ``min_t (W_in - (E - E(0)))``.
+    """Supplied work never below the change of stored energy, relative to what was dissipated:
+    ``min_{t > 0} (W_in - (E - E(0))) / (W_damp + W_fric)``.
 
-    The margin equals the dissipated energy ``W_damp + W_fric``; round-off of the
-    integration (``rel_tol`` of the throughput) is allowed below zero.
-    """
+    The margin is the dissipated energy (the ratio is 1 for an exact ledger); a plant that
+    created energy would take it below 0, which fails (``rel_tol`` allowed, and ``rel_tol`` of
+    the throughput for the integration's round-off)."""
     E = stored_energy(result, prefix)
     margin = _field(result, "W_in", prefix) - (E - E[0])
+    dissipated = _field(result, "W_damp", prefix) + _field(result, "W_fric", prefix)
     tol = rel_tol * energy_throughput(result, prefix)
-    m = float(np.min(margin))
-    dissipated = float(_field(result, "W_damp", prefix)[-1] + _field(result, "W_fric", prefix)[-1])
-    return Check(name, bool(m >= -tol), m, -tol, "J",
-                 f"final margin {margin[-1]:.6g} J = dissipated {dissipated:.6g} J")
+    value, k = _relative_margin(result, margin, dissipated, tol)
+    return Check(name, bool(np.min(margin) >= -tol and value >= -rel_tol), value, -rel_tol, "1",
+                 f"margin / dissipated, minimum at t = {result['time'][k]:.4g} s; final margin {margin[-1]:.6g} J, "
+                 f"dissipated {dissipated[-1]:.6g} J")
 
 
 def observed_orders(n_segments, errors) -> np.ndarray:
@@ -205,29 +220,37 @@ def passivity_observer(result, Kc=None) -> np.ndarray:
 
 def check_cosim_passivity(result, rel_tol: float = 1e-6, Kc=None,
                           name: str = "co-simulation: passivity observer") -> Check:
-    """The passivity observer never falls below ``-rel_tol`` times the interface throughput."""
+    """The passivity observer relative to the energy dissipated so far, its minimum over t > 0:
+    1 for a coupling that creates no energy, below 0 once the coupling has created more than the
+    system dissipated (not passive: fails; ``rel_tol`` of the interface throughput allowed)."""
     po = passivity_observer(result, Kc)
-    tol = rel_tol * interface_throughput(result)
-    k = int(np.argmin(po))
     created = coupling_energy(result, Kc)
-    return Check(name, bool(po[k] >= -tol), float(po[k]), -tol, "J",
-                 f"minimum at t = {result['time'][k]:.4g} s; final {po[-1]:.4g} J "
-                 f"(dissipated {po[-1] + created[-1]:.4g} J, created by the coupling {created[-1]:.4g} J)")
+    dissipated = po + created
+    tol = rel_tol * interface_throughput(result)
+    value, k = _relative_margin(result, po, dissipated, tol)
+    return Check(name, bool(np.min(po) >= -tol and value >= -rel_tol), value, -rel_tol, "1",
+                 f"observer / dissipated, minimum at t = {result['time'][k]:.4g} s; observer min "
+                 f"{np.min(po):.3g} J, final {po[-1]:.4g} J (dissipated {dissipated[-1]:.4g} J, created by the "
+                 f"coupling {created[-1]:.4g} J)")
 
 
 def check_controller_passivity(result, rel_tol: float = 1e-6,
                                name: str = "controller: passive with a frozen reference") -> Check:
     """With the reference frozen (``W_ref = 0``) the arm never receives more than ``U_c(0) - U_c(t)``.
 
-    Margin ``(U_c(0) - U_c) - W_in >= 0`` (it equals the control damper's ``W_cdamp``).
-    """
+    The value is ``min_{t > 0} ((U_c(0) - U_c) - W_in) / (U_c(0) - U_c)``: the share of the
+    energy the virtual spring gave up that the control damper took (0 without damping, in (0, 1]
+    with); below 0 the law delivered energy it did not have (fails)."""
     W_ref = _field(result, "W_ref", "controller.")
     U = _field(result, "U_c", "controller.")
-    margin = (U[0] - U) - _field(result, "W_in", "plant.")
+    released = U[0] - U
+    margin = released - _field(result, "W_in", "plant.")
     tol = rel_tol * max(float(np.max(U)), 1e-300)
-    ok = bool(np.all(W_ref == 0.0) and np.min(margin) >= -tol)
-    return Check(name, ok, float(np.min(margin)), -tol, "J",
-                 f"U_c(0) = {U[0]:.4g} J; final margin {margin[-1]:.4g} J = W_cdamp {_field(result, 'W_cdamp', 'controller.')[-1]:.4g} J"
+    value, k = _relative_margin(result, margin, released, tol)
+    ok = bool(np.all(W_ref == 0.0) and np.min(margin) >= -tol and value >= -rel_tol)
+    return Check(name, ok, value, -rel_tol, "1",
+                 f"margin / released, minimum at t = {result['time'][k]:.4g} s; U_c(0) = {U[0]:.4g} J; final margin {margin[-1]:.4g} J "
+                 f"= W_cdamp {_field(result, 'W_cdamp', 'controller.')[-1]:.4g} J"
                  + ("" if np.all(W_ref == 0.0) else "; the reference is not frozen (W_ref != 0)"))
 
 

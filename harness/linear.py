@@ -55,9 +55,60 @@ def linearize(params: ArmParameters, theta0=None, phi0=None):
     return A, B, C, np.zeros((Bq.shape[1], Bq.shape[1]))
 
 
-def collocated_system(params: ArmParameters, theta0=None, phi0=None) -> control.StateSpace:
-    """The linearized plant as a :class:`control.StateSpace` from ``[tau, M]`` to ``[dtheta, dphi]``."""
-    return control.ss(*linearize(params, theta0, phi0))
+def linearize_code(params: ArmParameters, theta0=None, phi0=None, rel_step: float = 1e-6):
+    """The same linear model as :func:`linearize`, but taken from the code the plant FMU runs: its
+    right-hand side (the compiled one where numba is, else the numpy twin) differentiated by
+    central differences about ``(theta0, phi0)`` at rest, in the state ``x = [q, dq, tau_f]`` and
+    the inputs ``u = [tau, M]``; outputs the conjugate rates ``[dtheta, dphi]``. Unlike the
+    closed form, which is positive real by the construction of its symmetric matrices, this one
+    is only if the integrated dynamics are passive."""
+    from fmu_src import compiled
+    from fmu_src.plant import PlantInputs, PlantSimulator
+
+    n, N = params.n_links, params.n_segments
+    sim = PlantSimulator(params, method="DOPRI5")
+    theta0 = np.zeros(n) if theta0 is None else np.asarray(theta0, float)
+    phi0 = np.zeros((n, N)) if phi0 is None else np.asarray(phi0, float)
+    sim.reset(theta0=theta0, phi0=phi0)
+    nq = sim.n_q
+    nx, nu = 2 * nq + n, n + n * N
+    y0 = sim.y.copy()
+
+    def f(x, u):
+        y = y0.copy()
+        y[:nx] = x
+        inputs = PlantInputs(u[:n], u[n:].reshape(n, N))
+        if sim.compiled:
+            out = np.empty_like(y)
+            if not compiled.rhs(0.0, y, out, sim._md, compiled.input_data(inputs, n)):
+                raise ValueError("the mass matrix is not positive definite at the linearization point")
+        else:
+            out = sim.rhs(0.0, y, inputs)
+        return out[:nx]
+
+    x0, u0 = y0[:nx].copy(), np.zeros(nu)
+
+    def jac(fun, z0):
+        cols = []
+        for j in range(z0.size):
+            h = rel_step * max(1.0, abs(z0[j]))
+            e = np.zeros(z0.size)
+            e[j] = h
+            cols.append((fun(z0 + e) - fun(z0 - e)) / (2 * h))
+        return np.column_stack(cols)
+
+    A = jac(lambda x: f(x, u0), x0)
+    B = jac(lambda u: f(x0, u), u0)
+    C = np.zeros((nu, nx))
+    C[:n, nq:nq + n] = np.eye(n)                       # dtheta
+    C[n:, nq:2 * nq] = np.column_stack([sim.model.spring_angles(e).ravel() for e in np.eye(nq)])  # dphi
+    return A, B, C, np.zeros((nu, nu))
+
+
+def collocated_system(params: ArmParameters, theta0=None, phi0=None, from_code: bool = False) -> control.StateSpace:
+    """The linearized plant as a :class:`control.StateSpace` from ``[tau, M]`` to ``[dtheta, dphi]``:
+    the closed form (:func:`linearize`), or ``from_code`` the plant's own dynamics (:func:`linearize_code`)."""
+    return control.ss(*(linearize_code if from_code else linearize)(params, theta0, phi0))
 
 
 def frequency_response(sys: control.StateSpace, omega) -> np.ndarray:

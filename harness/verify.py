@@ -18,7 +18,13 @@ users can run it on their own runs):
    buckling, frequencies with and without a tip body, both discretizations;
    the stored references themselves;
 6. statics and dynamics through the plant FMU itself: settling under a tip load,
-   free vibration and its spectrum.
+   free vibration and its spectrum;
+7. the coupling schemes against the monolithic reference, their largest passive and
+   accurate steps;
+8. dissipation through the plant FMU against references written without the model
+   (:mod:`harness.dissipation`: Rayleigh damping of one bar and of each mode of a chain,
+   the Stribeck curve, breakaway, presliding), and the same chain in another engine,
+   MuJoCo (:mod:`harness.mujoco_chain`).
 
 The long co-simulations run in two worker processes. Writes ``DIR/summary.json``
 (contract format, plus ``"studies"``), ``DIR/report.html`` (self-contained) and
@@ -51,6 +57,14 @@ PAPER_PHI11 = {"straight": 1.2, "loop": 0.8}  # deg, the paper's Section 4 ("abo
 SCHEME_STEPS = (1e-4, 1e-3, 1e-2)
 INTERFACE_SCAN_STEPS = (2e-2, 5e-2, 1e-1)
 KC = 4e5  # N/m, the paper's virtual stiffness: energies of the virtual springs at the plant's state
+#: What the checks expect, from the measured values (a regression of the kind each guards moves it):
+#: the largest passive step of each plain exchange, pose held (s), and the largest step at which
+#: each interface scheme is passive and accurate (s), each within a factor 2; the largest tip
+#: distance to the monolithic reference (m), a small multiple of the measured one (quick runs are
+#: 0.3 s long, full runs the whole scenario).
+EXPECTED_PASSIVE_STEP = {"gauss-seidel": 2e-5, "jacobi": 5e-6}
+EXPECTED_ACCURATE_STEP = {"interface-gauss-seidel": 2e-2, "interface-jacobi": 2e-2}
+TIP_LIMIT = {True: {"straight": 3e-7, "loop": 2e-9}, False: {"straight": 1.5e-5, "loop": 2.5e-8}}
 
 
 class _Progress:
@@ -83,7 +97,7 @@ def run_verification(out_dir="verification", quick: bool = False, progress: bool
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     S = _settings(quick)
-    say = _Progress(progress, 10)
+    say = _Progress(progress, 11)
     checks, figures, studies = [], {}, {}
 
     say("building the FMUs (2x4 system, 1x8 plant)")
@@ -142,6 +156,14 @@ def run_verification(out_dir="verification", quick: bool = False, progress: bool
         say("statics and free vibration through the plant FMU")
         studies["plant_fmu_static_dynamic"] = _through_fmu(one_link, S, checks)
         figures["fmu_spectrum"] = studies["plant_fmu_static_dynamic"].pop("figure")
+
+        # ---- 8. dissipation against closed forms, and an independent engine
+        say("dissipation against closed forms; the same chain in MuJoCo")
+        studies["dissipation"] = _dissipation(fmu_dir, checks)
+        figures["dissipation"] = studies["dissipation"].pop("figure")
+        studies["independent_engine"] = _independent_engine(fmu_dir, checks, quick)
+        if "figure" in studies["independent_engine"]:
+            figures["independent_engine"] = studies["independent_engine"].pop("figure")
 
         # ---- 2. scenarios
         say("the paper's scenarios through the FMUs (Gauss-Seidel) and the monolithic reference")
@@ -252,10 +274,12 @@ def _linear_plant(checks):
 
     p = ArmParameters(n_links=2, n_segments=4)
     theta0 = [0.4, -0.9]
-    sys_ = collocated_system(p, theta0=theta0)
+    # from the plant's own (compiled) right-hand side: positive real only if what is integrated is passive
+    sys_ = collocated_system(p, theta0=theta0, from_code=True)
     w = np.logspace(-1, 5, 4000)
     G = frequency_response(sys_, w)
-    checks.append(ck.check_positive_real(w, G, name="linearized plant: collocated transfer matrix positive real"))
+    checks.append(ck.check_positive_real(w, G, name="linearized plant (the FMU's right-hand side): collocated "
+                                                    "transfer matrix positive real"))
     poles = sys_.poles()
     checks.append(ck.Check("linearized plant: no unstable pole", bool(np.max(poles.real) <= 1e-9),
                            float(np.max(poles.real)), 1e-9, "1/s",
@@ -295,11 +319,12 @@ def _controller_passivity(checks, quick):
         plant.reset(theta0=[0.3, -0.5], phi0=np.full((2, 4), 2e-3))
         ctrl = EnergyController(plant.model, 4e5, Cc, Trajectory(0, p.L, theta_hold=[0.3, -0.5]))
         t = np.linspace(0, 0.05 if quick else 0.2, 201)
-        P, C = ClosedLoopSimulator(plant, ctrl, rtol=1e-10, atol=1e-12).simulate(t)
+        # the law as the controller FMU evaluates it (compiled), from the measured angles
+        P, C = ClosedLoopSimulator(plant, ctrl, rtol=1e-10, atol=1e-12, measured=True).simulate(t)
         cols = {"time": t, **_record("plant", PLANT_OUTPUTS, P, 2, 4), **_record("controller", CONTROLLER_OUTPUTS, C, 2, 4)}
         r = np.rec.fromarrays(list(cols.values()), names=list(cols)).view(np.ndarray)
         checks.append(ck.check_controller_passivity(
-            r, name=f"controller: passive with a frozen reference, Kc = 4e5 N/m, Cc = {Cc:g} N s/m"))
+            r, name=f"controller (compiled law): passive with a frozen reference, Kc = 4e5 N/m, Cc = {Cc:g} N s/m"))
 
 
 def _through_fmu(fmu, S, checks):
@@ -366,6 +391,126 @@ def _through_fmu(fmu, S, checks):
                                       "euler_bernoulli": float(eb)}, "figure": _png(fig)}
 
 
+def _dissipation(fmu_dir, checks):
+    from harness import dissipation as ds
+
+    one = build_plant(1, 1, "paper", fmu_dir)
+    bar = ds.fmu_one_bar_decay(one)
+    worst = max(abs(bar["omega_d_error"]), abs(bar["zeta_error"]))
+    cf, fit = bar["closed_form"], bar["fit"]
+    checks.append(ck.Check("plant FMU (1x1): Rayleigh damping, a bar's free decay against the damped oscillator "
+                           "(frequency and damping ratio)", bool(worst <= 1e-6), worst, 1e-6, "1",
+                           f"closed form omega_d {cf['omega_d']:.8g} rad/s, zeta {cf['zeta']:.8g}, log decrement "
+                           f"{cf['log_decrement']:.8g}; FMU {fit['omega_d']:.8g} rad/s, {fit['zeta']:.8g}, "
+                           f"{bar['log_decrement_fmu']:.8g}"))
+    modes = {}
+    for disc in ("paper", "second-order"):
+        fmu = build_plant(1, 4, disc, fmu_dir)
+        modes[disc] = ds.fmu_chain_mode_decay(fmu, 4, disc, modes=(0, 1, 2, 3))
+        worst = max(max(abs(m["omega_d_error"]), abs(m["zeta_error"])) for m in modes[disc])
+        checks.append(ck.Check(f"plant FMU (1x4, {disc}): Rayleigh damping, each mode's frequency and damping ratio "
+                               "against the linearized chain", bool(worst <= 1e-6), worst, 1e-6, "1",
+                               "; ".join(f"mode {m['mode']}: {m['closed_form']['omega_d']:.5g} rad/s, zeta "
+                                         f"{m['closed_form']['zeta']:.4g} (errors {m['omega_d_error']:+.1e}, "
+                                         f"{m['zeta_error']:+.1e})" for m in modes[disc])))
+    steady = ds.fmu_steady_friction(one)
+    worst = max(abs(r["relative_error"]) for r in steady)
+    checks.append(ck.Check("plant FMU (1x1): friction at constant speed, the Stribeck curve of eq. 12 "
+                           "(v/v_s = +-0.1, 0.5, 1, 2, 5)", bool(worst <= 1e-6), worst, 1e-6, "1",
+                           ", ".join(f"{r['v_over_vs']:+g}: {r['tau_f']:.6f} N m" for r in steady)))
+    ramp = ds.fmu_friction_against_scalar_ode(one, "ramp")
+    pre = ds.fmu_friction_against_scalar_ode(one, "presliding")
+    for label, r in (("a torque ramp through breakaway", ramp), ("the presliding loop of a small sine torque", pre)):
+        worst = max(r["relative_difference"].values())
+        checks.append(ck.Check(f"plant FMU (1x1): the rotor under {label} against the scalar ODE of eq. 12",
+                               bool(worst <= 1e-6), worst, 1e-6, "1",
+                               "largest differences relative to each signal's range: "
+                               + ", ".join(f"{k} {v:.2e}" for k, v in r["relative_difference"].items())))
+    checks.append(ck.Check("plant FMU (1x1): breakaway at tau_S (peak friction torque of the ramp)",
+                           bool(-1e-2 <= ramp["peak_error"] <= 0), ramp["peak_error"], -1e-2, "1",
+                           f"peak {ramp['peak_friction']:.6f} N m at an applied {ramp['breakaway_torque']:.5f} N m; "
+                           "tau_S = 0.2 N m (ramp 0.1 N m/s)"))
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    for disc, marker in (("paper", "o"), ("second-order", "s")):
+        w = [m["closed_form"]["omega_d"] for m in modes[disc]]
+        axes[0].plot(w, [m["closed_form"]["zeta"] for m in modes[disc]], "-", color="0.6")
+        axes[0].plot(w, [m["fit"]["zeta"] for m in modes[disc]], marker, mfc="none", label=f"FMU, {disc}")
+    axes[0].set(xscale="log", yscale="log", xlabel="omega_d [rad/s]", ylabel="damping ratio",
+                title="Rayleigh damping: modes of a 1x4 link (line: closed form)")
+    axes[0].legend(fontsize=8)
+    v = np.linspace(-0.6, 0.6, 400)
+    axes[1].plot(v, ds.stribeck_limit(v, 0.2, 0.1, 0.1), color="0.6", label="closed form")
+    axes[1].plot([r["v_over_vs"] * 0.1 for r in steady], [r["tau_f"] for r in steady], "o", mfc="none", label="FMU")
+    axes[1].set(xlabel="joint speed [rad/s]", ylabel="friction torque [N m]", title="steady friction (Stribeck)")
+    axes[1].legend(fontsize=8)
+    theta, _, tf = pre["ode"]
+    axes[2].plot(theta, tf, color="0.6", lw=3, label="scalar ODE")
+    axes[2].plot(pre["fmu"]["theta[1]"], pre["fmu"]["tau_f[1]"], "--", label="FMU")
+    axes[2].set(xlabel="theta [rad]", ylabel="friction torque [N m]", title="presliding loop")
+    axes[2].legend(fontsize=8)
+    fig.tight_layout()
+    return {"one_bar": {"closed_form": cf, "fit": fit}, "modes": modes, "steady_friction": steady,
+            "ramp": {k: ramp[k] for k in ("relative_difference", "peak_friction", "breakaway_torque", "peak_error")},
+            "presliding": {"relative_difference": pre["relative_difference"]}, "figure": _png(fig)}
+
+
+def _independent_engine(fmu_dir, checks, quick):
+    name = ("independent engine: MuJoCo's multibody model of the same chain against the plant FMU "
+            "(linear springs, no friction), largest difference relative to the amplitude")
+    try:
+        from harness import mujoco_chain as mc
+        import mujoco  # noqa: F401
+    except ImportError:
+        checks.append(ck.Check(name, False, float("nan"), 1e-4, "1",
+                               "the mujoco package is not installed: pip install 'flexarm[test]'"))
+        return {}
+    cases = [(2, 4, "paper", 0.005, "inputs"), (1, 4, "second-order", 0.0, "damped")]
+    if not quick:
+        cases = [(n, N, d, J, c) for (n, N, d, J) in ((1, 4, "paper", 0.005), (2, 4, "paper", 0.005),
+                                                     (2, 8, "paper", 0.005), (1, 4, "second-order", 0.0))
+                 for c in ("free", "damped", "inputs")]
+    rows, keep = [], None
+    for n, N, disc, Jp, case in cases:
+        fmu = build_plant(n, N, disc, fmu_dir)
+        phi0 = 6e-4 * np.sin(np.arange(1, n * N + 1)).reshape(n, N) if case != "inputs" else None
+
+        def u(t, n=n, N=N):
+            return {"tau": 0.02 * np.sin(2 * np.pi * np.arange(1, n + 1) * t),
+                    "M": 1e-3 * np.cos(5 * t + np.arange(n * N)).reshape(n, N),
+                    "F_tip": np.array([0.005 * np.sin(7 * t), 0.01 * np.cos(3 * t)])}
+        r = mc.compare_with_fmu(fmu, n, N, disc, stop_time=1.0, phi0=phi0, J_payload=Jp,
+                                c=0.0 if case == "free" else 0.15, inputs=u if case == "inputs" else None)
+        worst = max(r[k] for k in ("theta_error", "phi_error", "dtheta_error", "dphi_error"))
+        rows.append({"topology": f"{n}x{N} {disc}", "case": case, "largest_relative_difference": worst,
+                     "phi_amplitude_rad": r["phi_amplitude"], "mujoco_warnings": r["warnings"]})
+        if (n, N, disc, case) == (2, 4, "paper", "inputs"):
+            keep = r
+    worst = max(x["largest_relative_difference"] for x in rows)
+    warned = [x for x in rows if x["mujoco_warnings"]]
+    checks.append(ck.Check(name, bool(worst <= 1e-4 and not warned), worst, 1e-4, "1",
+                           "; ".join(f"{x['topology']} {x['case']}: {x['largest_relative_difference']:.1e}" for x in rows)
+                           + (f"; MuJoCo warned: {warned}" if warned else "") + " (1 s, |phi| <= 1e-3 rad)"))
+    out = {"rows": rows}
+    if keep is not None:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+        t = keep["fmu"]["time"]
+        axes[0].plot(t, keep["mujoco"]["phi"][:, 0, 0], color="0.6", lw=3, label="MuJoCo")
+        axes[0].plot(t, keep["fmu"]["phi[1,1]"], "--", label="plant FMU")
+        axes[0].set(xlabel="t [s]", ylabel="phi_11 [rad]", title="2x4, torques, moments and a tip force")
+        axes[0].legend(fontsize=8)
+        axes[1].plot(t, keep["fmu"]["phi[1,1]"] - keep["mujoco"]["phi"][:, 0, 0])
+        axes[1].set(xlabel="t [s]", ylabel="rad", title="difference (plant FMU - MuJoCo)")
+        fig.tight_layout()
+        out["figure"] = _png(fig)
+    return out
+
+
 def _scenarios(futures, S, checks, step):
     from harness.coupling_study import tip_difference
 
@@ -391,8 +536,10 @@ def _scenarios(futures, S, checks, step):
                                bool(rel <= 1e-2), rel, 1e-2, "1",
                                f"{created[-1]:.3g} J of {thru:.4g} J crossed (max |.| {np.max(np.abs(created)):.3g} J)"))
         diff = tip_difference(r, ref)
+        limit = TIP_LIMIT[S["T_scen"]["straight"] < 2.0][name]
         checks.append(ck.Check(f"{name}: co-simulation against the monolithic reference, max tip distance",
-                               bool(diff <= 1e-4), diff, 1e-4, "m", f"{r.size} points every 1e-3 s"))
+                               bool(diff <= limit), diff, limit, "m", f"{r.size} points every 1e-3 s over "
+                               f"{S['T_scen'][name]:g} s (limit: about 3 times the measured distance)"))
         phi = math.degrees(float(np.max(np.abs(r["plant.phi[1,1]"]))))
         phi_ref = math.degrees(float(np.max(np.abs(ref["plant.phi[1,1]"]))))
         out[name] = {"max_phi11_deg": phi, "reference_max_phi11_deg": phi_ref, "paper_max_phi11_deg": PAPER_PHI11[name],
@@ -486,16 +633,23 @@ def _schemes(futures, S, checks):
             largest[scheme] = {"largest_passive_step_s": max(passive) if passive else 0.0,
                                "from": "passivity observer, pose held (section 4b)"}
         else:
+            # passive alone cannot fail here (the observer comes from the plant's own ledger): what is
+            # checked is the largest step at which the scheme is both passive and within issue 6's
+            # accuracy (max |phi_11| within 1 %, tip within 0.1 mm), and that the scan is monotone
             mine = sorted((r for r in rows if r["scheme"] == scheme and r["scenario"] == "straight"),
                           key=lambda r: r["step_s"])
-            passive = [r["step_s"] for r in mine if r["passive"]]
-            failed = [r["step_s"] for r in mine if not r["passive"]]
-            best = max((h for h in passive if not failed or h < min(failed)), default=0.0)
-            largest[scheme] = {"largest_passive_step_s": best,
-                               "from": "straight scenario, steps " + ", ".join(f"{r['step_s']:g}" for r in mine)
-                                       + (f"; not passive at {min(failed):g} s" if failed else "; passive at all")}
-            checks.append(ck.Check(f"{scheme}: passive at every communication step up to 1e-2 s (straight)",
-                                   best >= 1e-2, best, 1e-2, "s", largest[scheme]["from"]))
+            good = [r["passive"] and abs(r["phi11_error"]) <= 0.01 and r["tip_distance_m"] <= 1e-4 for r in mine]
+            best = max((r["step_s"] for r, g in zip(mine, good) if g), default=0.0)
+            monotone = all(g == (r["step_s"] <= best) for r, g in zip(mine, good))
+            expected = EXPECTED_ACCURATE_STEP[scheme]
+            scan = "; ".join(f"{r['step_s']:g} s: {'passive' if r['passive'] else 'NOT passive'}, phi_11 "
+                             f"{r['phi11_error']:+.1e}, tip {r['tip_distance_m']:.1e} m" for r in mine)
+            largest[scheme] = {"largest_passive_step_s": max((r["step_s"] for r in mine if r["passive"]), default=0.0),
+                               "largest_accurate_step_s": best, "from": "straight scenario: " + scan}
+            checks.append(ck.Check(
+                f"{scheme}: largest step passive and accurate (|phi_11| within 1 %, tip within 0.1 mm), "
+                f"within a factor 2 of {expected:g} s, scan monotone", bool(monotone and expected / 2 <= best <= 2 * expected),
+                best, expected, "s", scan))
     return {"rows": rows, "largest_passive_step": largest}
 
 
@@ -506,9 +660,12 @@ def _schemes_html(study) -> str:
             "<th>min observer (J)</th><th>wall (s)</th><th>x faster than real time</th></tr>")
     out = []
     for r in study["rows"]:
-        lp = study["largest_passive_step"].get(r["scheme"], {}).get("largest_passive_step_s", float("nan"))
+        info = study["largest_passive_step"].get(r["scheme"], {})
+        lp = f"{info.get('largest_passive_step_s', float('nan')):g}"
+        if "largest_accurate_step_s" in info:
+            lp += f" (accurate to {info['largest_accurate_step_s']:g})"
         speed = r["simulated_s"] / r["wall_s"] if r["wall_s"] > 0 else float("nan")
-        out.append(f"<tr><td>{r['scheme']}</td><td>{lp:g}</td><td>{r['scenario']}</td><td>{r['step_s']:g}</td>"
+        out.append(f"<tr><td>{r['scheme']}</td><td>{lp}</td><td>{r['scenario']}</td><td>{r['step_s']:g}</td>"
                    f"<td>{html.escape(r['status'][:40])}</td><td>{r['phi11_error']:+.2e}</td>"
                    f"<td>{r['tip_distance_m']:.2e}</td><td>{r['coupling_energy_over_crossed']:.2e}</td>"
                    f"<td>{r['min_passivity_observer_J']:.3g}</td><td>{r['wall_s']:.2f}</td><td>{speed:.2f}</td></tr>")
@@ -532,18 +689,20 @@ def _passivity_scan(futures, checks):
         found = (f"passive up to {largest:g} s, not at {min(not_passive):g} s; " if passive and not_passive
                  else "passive at every step scanned; " if passive
                  else f"not passive at any step down to {min(r['step'] for r in rows):g} s; ")
+        # the largest passive step within a factor 2 of the measured one, passive below it and not
+        # above it (a monotone scan); Jacobi's extra step of delay must not beat Gauss-Seidel
+        expected = EXPECTED_PASSIVE_STEP[coupling]
+        value = largest if passive else 0.0
+        monotone = all(r["passive"] == (passive and r["step"] <= largest) for r in rows)
+        ok = bool(passive) and monotone and expected / 2 <= value <= 2 * expected
         if coupling == "gauss-seidel":
             gs_largest = largest
-            checks.append(ck.Check("co-simulation passivity observer (gauss-seidel): largest passive step found",
-                                   bool(passive), largest if passive else 0.0, min(r["step"] for r in rows), "s",
-                                   found + detail))
         else:
-            # Jacobi adds a step of delay to Gauss-Seidel's hold: it cannot be passive at a
-            # larger step than Gauss-Seidel.
-            ok = (not passive) or (math.isfinite(gs_largest) and largest <= gs_largest)
-            checks.append(ck.Check("co-simulation passivity observer (jacobi): no larger passive step than "
-                                   "Gauss-Seidel's", bool(ok), largest if passive else 0.0,
-                                   gs_largest if math.isfinite(gs_largest) else 0.0, "s", found + detail))
+            ok = ok and math.isfinite(gs_largest) and value <= gs_largest
+        checks.append(ck.Check(f"co-simulation passivity observer ({coupling}): largest passive step within a "
+                               f"factor 2 of {expected:g} s, scan monotone"
+                               + (", not above Gauss-Seidel's" if coupling == "jacobi" else ""),
+                               ok, value, expected, "s", found + detail))
         out[coupling] = {"largest_passive_step_s": largest,
                          "rows": [{k: v for k, v in r.items() if k != "observer"} for r in rows]}
         for r in rows:

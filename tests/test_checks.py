@@ -28,8 +28,10 @@ def test_energy_balance_fails_on_a_leak():
 
 
 def test_passivity_fails_on_an_active_element():
-    assert ck.check_passivity(synthetic()).passed
-    assert not ck.check_passivity(synthetic(active=0.2)).passed
+    good = ck.check_passivity(synthetic())
+    assert good.passed and good.value == pytest.approx(1.0, rel=1e-9)  # the margin is what was dissipated
+    bad = ck.check_passivity(synthetic(active=0.2))
+    assert not bad.passed and bad.value == pytest.approx(-1.0, rel=1e-9)  # (0.1 - 0.2) t / 0.1 t
 
 
 def test_conservation_fails_on_drift():
@@ -92,11 +94,15 @@ def test_passivity_observer_fails_when_the_coupling_outruns_dissipation():
     assert ck.check_cosim_passivity(closed_loop(created=0.04, dissipated=0.05)).passed
     bad = closed_loop(created=0.06, dissipated=0.05)
     check = ck.check_cosim_passivity(bad)
-    assert not check.passed and check.value == pytest.approx(-0.01, rel=1e-6)
+    # the value is the observer relative to the dissipated energy: (0.05 - 0.06) / 0.05
+    assert not check.passed and check.value == pytest.approx(-0.2, rel=1e-6)
+    good = ck.check_cosim_passivity(closed_loop(created=0.0, dissipated=0.05))
+    assert good.passed and good.value == pytest.approx(1.0, rel=1e-9)  # nothing created: observer = dissipated
 
 
 def test_controller_passivity_fails_on_an_active_controller_or_a_moving_reference():
-    assert ck.check_controller_passivity(closed_loop()).passed
+    good = ck.check_controller_passivity(closed_loop())
+    assert good.passed and good.value == pytest.approx(0.0, abs=1e-9)  # a lossless law: no margin
     assert not ck.check_controller_passivity(closed_loop(active_controller=0.01)).passed
     assert not ck.check_controller_passivity(closed_loop(W_ref=0.1)).passed
 

@@ -54,14 +54,17 @@ def test_torques_and_moments_do_the_same_work_as_the_generalized_forces():
     assert acts.P_plant == pytest.approx(acts.P_ref - dU - acts.P_cdamp, rel=1e-6, abs=1e-6)
 
 
+@pytest.mark.parametrize("measured", [False, True])
 @pytest.mark.parametrize("Cc", [0.0, 200.0])
-def test_frozen_reference_is_passive_with_storage_U(Cc):
-    """Hold a pose from a deflected start: the arm never gets more than U(0) - U(t)."""
+def test_frozen_reference_is_passive_with_storage_U(Cc, measured):
+    """Hold a pose from a deflected start: the arm never gets more than U(0) - U(t). ``measured``:
+    the law as the controller FMU evaluates it (compiled, from the measured angles)."""
     p = ArmParameters(n_links=2, n_segments=4)
     plant = PlantSimulator(p, rtol=1e-10, atol=1e-12)
     plant.reset(theta0=[0.3, -0.5], phi0=np.full((2, 4), 0.01))
     ctrl = EnergyController(plant.model, 2e4, Cc, Trajectory(0, p.L, theta_hold=[0.3, -0.5]))
-    P, C = ClosedLoopSimulator(plant, ctrl, rtol=1e-10, atol=1e-12).simulate(np.linspace(0, 0.3, 301))
+    P, C = ClosedLoopSimulator(plant, ctrl, rtol=1e-10, atol=1e-12, measured=measured).simulate(
+        np.linspace(0, 0.3, 301))
     assert C["U_c"][0] > 1e-3 and np.all(C["W_ref"] == 0)
     delivered = P["W_in"]                       # work done on the arm by the controller
     released = C["U_c"][0] - C["U_c"]           # what the virtual spring gave up

@@ -41,9 +41,11 @@ def test_linearization_equals_finite_differences_of_the_plant(disc):
     np.testing.assert_allclose(C @ x, np.concatenate([dq[:2], m.spring_angles(dq).ravel()]), atol=1e-12)
 
 
-def test_linearized_plant_is_positive_real_and_stable():
+@pytest.mark.parametrize("from_code", [False, True])
+def test_linearized_plant_is_positive_real_and_stable(from_code):
+    """Also from the FMU's own (compiled) right-hand side, where passivity is not built in."""
     p = ArmParameters(n_links=2, n_segments=4)
-    sys_ = collocated_system(p, theta0=[0.4, -0.9])
+    sys_ = collocated_system(p, theta0=[0.4, -0.9], from_code=from_code)
     w = np.logspace(-1, 5, 1500)
     assert ck.check_positive_real(w, frequency_response(sys_, w)).passed
     assert np.max(sys_.poles().real) <= 1e-9
@@ -53,3 +55,20 @@ def test_linearized_plant_is_positive_real_and_stable():
     # Without structural damping and friction the chain is lossless: still positive real, poles on the axis.
     lossless = collocated_system(ArmParameters(n_links=2, n_segments=4, c=[0, 0], k_f=[0, 0]))
     assert np.max(np.abs(lossless.poles().real)) < 1e-6
+
+
+def test_a_negative_damping_makes_the_code_linearization_not_positive_real(monkeypatch):
+    """The check can fail: the same code with the Rayleigh damping's sign flipped."""
+    from fmu_src import model
+
+    p = ArmParameters(n_links=2, n_segments=4)
+    original = model.ArmModel.__init__
+
+    def flipped(self, params):
+        original(self, params)
+        self.spring_c = -self.spring_c
+
+    monkeypatch.setattr(model.ArmModel, "__init__", flipped)
+    sys_ = collocated_system(p, theta0=[0.4, -0.9], from_code=True)
+    w = np.logspace(-1, 5, 1500)
+    assert not ck.check_positive_real(w, frequency_response(sys_, w)).passed

@@ -1,0 +1,192 @@
+"""Mutation score: does the verification catch physics errors that keep the energy books balanced?
+
+    python benchmarks/mutation.py [--only NAME ...] [--no-verify] [--timeout 1800]
+
+Each mutation changes the physics in a copy of the project's tracked files (every copy of the law
+in question: the numpy model and the compiled kernels alike, so that no test comparing the two
+catches it for free), checks that the copy is what gets imported (``fmu_src`` and ``harness`` are
+loaded from the copy, which also goes into the FMUs the tests build), then runs the test suite,
+``python -m pytest -q -x``, and ``flexarm verify --quick`` on it. Prints, per mutation, whether
+each caught it and the first test or the checks that failed. The unmutated copy runs first and
+must pass both. Exit code 1 if a mutation survives the test suite.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+#: name -> [(file, text, replacement)]; each text must occur exactly once in its file.
+MUTATIONS = {
+    "Rayleigh damping x 2": [
+        ("fmu_src/model.py", "self.spring_c = np.repeat(p.c, N)", "self.spring_c = 2.0 * np.repeat(p.c, N)")],
+    "Stribeck exponent exp(-|v/v_s|)": [
+        ("fmu_src/friction.py", "return tau_C + (tau_S - tau_C) * np.exp(-(dtheta / v_s) ** 2)",
+         "return tau_C + (tau_S - tau_C) * np.exp(-np.abs(dtheta / v_s))"),
+        ("fmu_src/friction.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
+         "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-abs(v / v_s[i]))"),
+        ("fmu_src/compiled.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
+         "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-abs(v / v_s[i]))")],
+    "friction acting with the wrong sign": [
+        ("fmu_src/plant.py", "u.F_tip, -tau_f, f)", "u.F_tip, tau_f, f)"),
+        ("fmu_src/compiled.py", "joint[i] = tau[i] - y[2 * nq + i]", "joint[i] = tau[i] + y[2 * nq + i]")],
+    "friction stiffness k_f x 10": [
+        ("fmu_src/parameters.py", "        self.validate()\n\n    # ------------------------------------------------------------------ checks",
+         "        self.validate()\n        self.k_f = 10.0 * self.k_f\n\n    # ---------------------------------------------------------- checks")],
+    "spring stiffness x 1.02": [
+        ("fmu_src/parameters.py", "            b[:, 0] *= 2.0\n        return b", "            b[:, 0] *= 2.0\n        return 1.02 * b")],
+    "second-order root spring 1.5 b instead of 2 b": [
+        ("fmu_src/parameters.py", "            b[:, 0] *= 2.0\n        return b", "            b[:, 0] *= 1.5\n        return b")],
+    "tip-frame weight w = 1/2 (linear slope extrapolation)": [
+        ("fmu_src/model.py", "TIP_EXTRAPOLATION = float(np.sqrt(1.5) - 1.0)", "TIP_EXTRAPOLATION = 0.5")],
+    "end points lumped with a full share of the link mass": [
+        ("fmu_src/model.py", "w[0] = w[-1] = 0.5", "w[0] = w[-1] = 1.0")],
+    "payload inertia x 2": [
+        ("fmu_src/model.py", "Mc += p.J_payload * np.outer(w, w)", "Mc += 2.0 * p.J_payload * np.outer(w, w)")],
+    "gravity along +Y0": [
+        ("fmu_src/model.py", "Qz[self.n_links:] = -g * self._lS * np.cos(beta)", "Qz[self.n_links:] = g * self._lS * np.cos(beta)"),
+        ("fmu_src/model.py", "return float(g * self._lS @ np.sin(beta))", "return float(-g * self._lS @ np.sin(beta))"),
+        ("fmu_src/model.py", "rhs[n:] -= g * self._lS * c", "rhs[n:] += g * self._lS * c"),
+        ("fmu_src/compiled.py", "b[n + m] -= gravity * lS[m] * c[m]", "b[n + m] += gravity * lS[m] * c[m]"),
+        ("fmu_src/compiled.py", "E_grav += gravity * lS[m] * s[m]", "E_grav -= gravity * lS[m] * s[m]")],
+    "control damper with the wrong sign": [
+        ("fmu_src/controller.py", "f = -self.Kc[:, None] * e - self.Cc[:, None] * v", "f = -self.Kc[:, None] * e + self.Cc[:, None] * v"),
+        ("fmu_src/compiled.py", "f[i, 0] = -Kc[i] * ex - Cc[i] * rx", "f[i, 0] = -Kc[i] * ex + Cc[i] * rx"),
+        ("fmu_src/compiled.py", "f[i, 1] = -Kc[i] * ey - Cc[i] * ry", "f[i, 1] = -Kc[i] * ey + Cc[i] * ry")],
+    "Kc x 1.05 inside the control law only": [
+        ("fmu_src/controller.py", "return 0.5 * float(self.Kc @ np.sum(e * e, axis=1))",
+         "return 0.5 * 1.05 * float(self.Kc @ np.sum(e * e, axis=1))"),
+        ("fmu_src/controller.py", "f = -self.Kc[:, None] * e - self.Cc[:, None] * v", "f = -1.05 * self.Kc[:, None] * e - self.Cc[:, None] * v"),
+        ("fmu_src/controller.py", "U_c=0.5 * float(self.Kc @ np.sum(e * e, axis=1)),", "U_c=0.5 * 1.05 * float(self.Kc @ np.sum(e * e, axis=1)),"),
+        ("fmu_src/controller.py", "self.Kc, self.Cc, Q, M, f)", "1.05 * self.Kc, self.Cc, Q, M, f)")],
+    "motion law of eq. 17 replaced by the 7th-order one": [
+        ("fmu_src/trajectory.py", "_S = np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])",
+         "_S = np.polynomial.Polynomial([0, 0, 0, 0, 35, -84, 70, -20])"),
+        ("fmu_src/trajectory.py", "s = x4 * x * (126.0 + x * (-420.0 + x * (540.0 + x * (-315.0 + x * 70.0))))",
+         "s = x4 * (35.0 + x * (-84.0 + x * (70.0 - 20.0 * x)))"),
+        ("fmu_src/trajectory.py", "ds = x4 * (630.0 + x * (-2520.0 + x * (3780.0 + x * (-2520.0 + x * 630.0))))",
+         "ds = x * x * x * (140.0 + x * (-420.0 + x * (420.0 - 140.0 * x)))"),
+        ("fmu_src/trajectory.py", "d2s = x ** 3 * (2520.0 + x * (-12600.0 + x * (22680.0 + x * (-17640.0 + x * 5040.0))))",
+         "d2s = x ** 2 * (420.0 + x * (-1680.0 + x * (2100.0 - 840.0 * x)))")],
+}
+
+
+def tracked_copy(dest: Path) -> Path:
+    """The project's files (tracked, and new ones not ignored; as in the working tree) copied to ``dest``."""
+    files = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
+                           capture_output=True, text=True, check=True).stdout
+    for rel in filter(None, files.split("\0")):
+        src = ROOT / rel
+        if src.is_file():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / rel)
+    return dest
+
+
+def mutate(copy: Path, edits) -> None:
+    for rel, old, new in edits:
+        path = copy / rel
+        text = path.read_text()
+        n = text.count(old)
+        if n != 1:
+            raise SystemExit(f"mutation text occurs {n} times in {rel} (must be once): {old!r}")
+        path.write_text(text.replace(old, new))
+
+
+def env_for(copy: Path) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(copy), PYTHONDONTWRITEBYTECODE="1")
+    env.pop("FLEXARM_COMPILED", None)
+    return env
+
+
+def imported_from(copy: Path, env) -> None:
+    """Fail unless ``fmu_src`` and ``harness`` are imported from the copy."""
+    probe = "import fmu_src, harness, json; print(json.dumps([fmu_src.__file__, harness.__file__]))"
+    out = subprocess.run([sys.executable, "-c", probe], cwd=copy, env=env, capture_output=True, text=True, check=True)
+    for path in json.loads(out.stdout):
+        if not Path(path).resolve().is_relative_to(copy.resolve()):
+            raise SystemExit(f"the copy is not what gets imported: {path}")
+
+
+def run_tests(copy: Path, env, timeout: float) -> tuple[bool, str, float]:
+    """``(passed, first failure, seconds)`` of ``python -m pytest -q -x`` in the copy."""
+    t0 = time.perf_counter()
+    try:
+        r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider"], cwd=copy, env=env,
+                           capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return False, f"timed out after {timeout:g} s", time.perf_counter() - t0
+    failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", r.stdout, re.M)
+    return r.returncode == 0, (failed[0] if failed else r.stdout.strip().splitlines()[-1][:200]), time.perf_counter() - t0
+
+
+def run_verify(copy: Path, env, timeout: float) -> tuple[bool, list, float]:
+    t0 = time.perf_counter()
+    out = copy / "verify_out"
+    try:
+        subprocess.run([sys.executable, "-m", "harness.cli", "verify", "--quick", "--quiet", "--out", str(out)],
+                       cwd=copy, env=env, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return False, ["timed out"], time.perf_counter() - t0
+    try:
+        summary = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        return False, ["no summary.json (verify crashed)"], time.perf_counter() - t0
+    failed = [c["name"] for c in summary["checks"] if not c["passed"]]
+    return summary["passed"], failed, time.perf_counter() - t0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="*", help="names (or parts of names) of the mutations to run")
+    ap.add_argument("--no-verify", action="store_true", help="the test suite only")
+    ap.add_argument("--timeout", type=float, default=1800.0, help="per run, s")
+    ap.add_argument("--skip-baseline", action="store_true")
+    args = ap.parse_args()
+    chosen = {k: v for k, v in MUTATIONS.items() if not args.only or any(o in k for o in args.only)}
+    rows = []
+    runs = ([("(none: the project as it is)", [])] if not args.skip_baseline else []) + list(chosen.items())
+    for name, edits in runs:
+        with tempfile.TemporaryDirectory(prefix="flexarm_mutant_") as tmp:
+            copy = tracked_copy(Path(tmp) / "project")
+            mutate(copy, edits)
+            env = env_for(copy)
+            imported_from(copy, env)
+            t_ok, t_first, t_s = run_tests(copy, env, args.timeout)
+            v_ok, v_failed, v_s = (True, [], 0.0) if args.no_verify else run_verify(copy, env, args.timeout)
+        rows.append({"mutation": name, "tests_pass": t_ok, "first_failure": "" if t_ok else t_first,
+                     "verify_pass": v_ok, "verify_failed": v_failed, "tests_s": t_s, "verify_s": v_s})
+        r = rows[-1]
+        mark = lambda ok, baseline: ("passes" if ok else "FAILS") if baseline else ("not caught" if ok else "caught")  # noqa: E731
+        base = not edits
+        print(f"{name}: tests {mark(t_ok, base)} ({t_s:.0f} s){'' if t_ok else ': ' + r['first_failure']}; "
+              + ("" if args.no_verify else f"verify --quick {mark(v_ok, base)} ({v_s:.0f} s)"
+                 + ("" if v_ok else f": {len(v_failed)} checks: " + " | ".join(v_failed[:4]))), flush=True)
+    print()
+    print("| mutation | caught by `pytest -q -x` (first failing test) | caught by `flexarm verify --quick` (failed checks) |")
+    print("| --- | --- | --- |")
+    survivors = 0
+    for r in rows:
+        if r["mutation"].startswith("(none"):
+            print(f"| {r['mutation']} | {'all pass' if r['tests_pass'] else 'FAILS: ' + r['first_failure']} | "
+                  f"{'all pass' if r['verify_pass'] else 'FAILS: ' + str(len(r['verify_failed']))} |")
+            continue
+        survivors += r["tests_pass"]
+        print(f"| {r['mutation']} | {'NOT CAUGHT' if r['tests_pass'] else 'yes: ' + r['first_failure']} | "
+              + ("not run" if args.no_verify else ("no" if r["verify_pass"] else f"yes: {len(r['verify_failed'])}")) + " |")
+    print(f"\nmutation score (test suite): {len(rows) - survivors - (not args.skip_baseline)} of "
+          f"{len(rows) - (not args.skip_baseline)} caught")
+    return 1 if survivors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
