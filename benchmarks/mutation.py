@@ -129,6 +129,24 @@ def run_tests(copy: Path, env, timeout: float) -> tuple[bool, str, float]:
     return r.returncode == 0, (failed[0] if failed else r.stdout.strip().splitlines()[-1][:200]), time.perf_counter() - t0
 
 
+#: The tests written against independent references (closed forms, MuJoCo, sympy, the paper's
+#: law from scratch, the paper's results): ``--focused`` says which of them catch a mutation.
+FOCUSED = ["tests/test_dissipation.py", "tests/test_mujoco.py", "tests/test_controller_reference.py",
+           "tests/test_equations_symbolic.py", "tests/test_discretization.py", "tests/test_trajectory.py",
+           "tests/test_paper_scenarios.py", "tests/test_linear.py", "tests/test_controller.py",
+           "tests/test_friction.py", "tests/test_references.py"]
+
+
+def run_focused(copy: Path, env, timeout: float) -> list:
+    """The tests of :data:`FOCUSED` that fail in the copy (all of them run)."""
+    try:
+        r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *FOCUSED], cwd=copy,
+                           env=env, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return ["timed out"]
+    return re.findall(r"^(?:FAILED|ERROR) (\S+)", r.stdout, re.M)
+
+
 def run_verify(copy: Path, env, timeout: float) -> tuple[bool, list, float]:
     t0 = time.perf_counter()
     out = copy / "verify_out"
@@ -151,6 +169,8 @@ def main() -> int:
     ap.add_argument("--no-verify", action="store_true", help="the test suite only")
     ap.add_argument("--timeout", type=float, default=1800.0, help="per run, s")
     ap.add_argument("--skip-baseline", action="store_true")
+    ap.add_argument("--focused", action="store_true",
+                    help="also run the tests against independent references without -x, and list those that fail")
     args = ap.parse_args()
     chosen = {k: v for k, v in MUTATIONS.items() if not args.only or any(o in k for o in args.only)}
     rows = []
@@ -163,14 +183,18 @@ def main() -> int:
             imported_from(copy, env)
             t_ok, t_first, t_s = run_tests(copy, env, args.timeout)
             v_ok, v_failed, v_s = (True, [], 0.0) if args.no_verify else run_verify(copy, env, args.timeout)
+            focused = run_focused(copy, env, args.timeout) if args.focused else None
         rows.append({"mutation": name, "tests_pass": t_ok, "first_failure": "" if t_ok else t_first,
-                     "verify_pass": v_ok, "verify_failed": v_failed, "tests_s": t_s, "verify_s": v_s})
+                     "verify_pass": v_ok, "verify_failed": v_failed, "tests_s": t_s, "verify_s": v_s,
+                     "focused_failures": focused})
         r = rows[-1]
         mark = lambda ok, baseline: ("passes" if ok else "FAILS") if baseline else ("not caught" if ok else "caught")  # noqa: E731
         base = not edits
         print(f"{name}: tests {mark(t_ok, base)} ({t_s:.0f} s){'' if t_ok else ': ' + r['first_failure']}; "
               + ("" if args.no_verify else f"verify --quick {mark(v_ok, base)} ({v_s:.0f} s)"
-                 + ("" if v_ok else f": {len(v_failed)} checks: " + " | ".join(v_failed[:4]))), flush=True)
+                 + ("" if v_ok else f": {len(v_failed)} checks: " + " | ".join(v_failed[:4])))
+              + ("" if focused is None else f"; independent-reference tests failing: {', '.join(focused) or 'none'}"),
+              flush=True)
     print()
     print("| mutation | caught by `pytest -q -x` (first failing test) | caught by `flexarm verify --quick` (failed checks) |")
     print("| --- | --- | --- |")

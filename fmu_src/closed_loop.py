@@ -13,7 +13,7 @@ closes to the integrator's tolerance.
 from __future__ import annotations
 
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy import integrate as _scipy_integrate
 
 from .controller import EnergyController
 from .plant import IntegrationError, PlantInputs, PlantSimulator
@@ -38,13 +38,18 @@ class ClosedLoopSimulator:
     measured : bool
         Evaluate the law as the controller FMU does, from the measured joint and spring
         angles (compiled where numba is), rather than in the plant's coordinates.
+    max_steps : int
+        Integrator steps :meth:`simulate` may take before it gives up (a diverging loop
+        otherwise crawls; it also stops once a spring angle passes 90 degrees).
     """
 
     def __init__(self, plant: PlantSimulator, controller: EnergyController,
-                 rtol: float = 1e-9, atol: float = 1e-11, method: str = "LSODA", measured: bool = False):
+                 rtol: float = 1e-9, atol: float = 1e-11, method: str = "LSODA", measured: bool = False,
+                 max_steps: int = 2_000_000):
         self.plant, self.controller = plant, controller
         self.rtol, self.atol, self.method = rtol, atol, method
         self.measured = bool(measured)
+        self.max_steps = int(max_steps)
         self.n_plant = plant.y.size
 
     def _actions(self, q, dq, t):
@@ -68,6 +73,34 @@ class ClosedLoopSimulator:
         out[self.n_plant + 1] = acts.P_cdamp
         return out
 
+    def _integrate(self, y0, t0, t_out):
+        """``solve_ivp``'s own loop (its ``t_eval`` handling, the same results), stepped here so that
+        a run that diverges stops: after ``max_steps`` steps, or once a spring angle passes 90
+        degrees (a folded bar chain: the loop is unstable), with :class:`IntegrationError`."""
+        pl = self.plant
+        solver = getattr(_scipy_integrate, self.method)(self.rhs, t0, y0, t_out[-1], rtol=self.rtol, atol=self.atol)
+        ts, ys, t_eval_i, steps = [], [], 0, 0
+        nq = pl.n_q
+        while solver.status == "running":
+            if steps >= self.max_steps:
+                raise IntegrationError(f"closed-loop integration stopped at t = {solver.t:.9g} s: more than "
+                                       f"max_steps = {self.max_steps} steps")
+            message = solver.step()
+            steps += 1
+            if solver.status == "failed":
+                raise IntegrationError(f"closed-loop integration failed at t = {solver.t:.9g} s: {message}")
+            phi = pl.model.spring_angles(solver.y[:nq])
+            if not np.all(np.isfinite(solver.y)) or np.max(np.abs(phi)) > 0.5 * np.pi:
+                raise IntegrationError(f"closed-loop integration diverged at t = {solver.t:.9g} s: a spring angle "
+                                       "passed 90 degrees (the loop is unstable)")
+            t_eval_i_new = np.searchsorted(t_out, solver.t, side="right")
+            step_points = t_out[t_eval_i:t_eval_i_new]
+            if step_points.size > 0:
+                ts.append(step_points)
+                ys.append(solver.dense_output()(step_points))
+                t_eval_i = t_eval_i_new
+        return np.hstack(ts), np.hstack(ys)
+
     def simulate(self, t_out):
         """Integrate from the plant's current time through the times ``t_out`` (s, increasing).
 
@@ -81,14 +114,10 @@ class ClosedLoopSimulator:
         pl, ctrl = self.plant, self.controller
         t_out = np.asarray(t_out, float)
         y0 = np.concatenate([pl.y, [0.0, 0.0]])
-        sol = solve_ivp(self.rhs, (pl.t, t_out[-1]), y0, method=self.method, t_eval=t_out,
-                        rtol=self.rtol, atol=self.atol)
-        if not sol.success:
-            raise IntegrationError(f"closed-loop integration failed at t = {sol.t[-1] if sol.t.size else pl.t:.9g} s: "
-                                   f"{sol.message}")
+        times, states = self._integrate(y0, pl.t, t_out)
         plant_rows, ctrl_rows = [], []
-        for k, t in enumerate(sol.t):
-            y = sol.y[:, k]
+        for k, t in enumerate(times):
+            y = states[:, k]
             pl.y, pl.t = y[:self.n_plant].copy(), float(t)
             plant_rows.append(pl.outputs())
             acts = self._actions(pl.q, pl.dq, t)

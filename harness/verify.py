@@ -467,22 +467,24 @@ def _independent_engine(fmu_dir, checks, quick):
         checks.append(ck.Check(name, False, float("nan"), 1e-4, "1",
                                "the mujoco package is not installed: pip install 'flexarm[test]'"))
         return {}
-    cases = [(2, 4, "paper", 0.005, "inputs"), (1, 4, "second-order", 0.0, "damped")]
+    cases = [(2, 4, "paper", 0.005, "inputs"), (1, 4, "second-order", 0.0, "damped"), (2, 4, "paper", 0.005, "gravity")]
     if not quick:
         cases = [(n, N, d, J, c) for (n, N, d, J) in ((1, 4, "paper", 0.005), (2, 4, "paper", 0.005),
                                                      (2, 8, "paper", 0.005), (1, 4, "second-order", 0.0))
-                 for c in ("free", "damped", "inputs")]
+                 for c in ("free", "damped", "inputs")] + [(2, 4, "paper", 0.005, "gravity")]
     rows, keep = [], None
     for n, N, disc, Jp, case in cases:
         fmu = build_plant(n, N, disc, fmu_dir)
-        phi0 = 6e-4 * np.sin(np.arange(1, n * N + 1)).reshape(n, N) if case != "inputs" else None
+        phi0 = 6e-4 * np.sin(np.arange(1, n * N + 1)).reshape(n, N) if case in ("free", "damped") else None
 
         def u(t, n=n, N=N):
             return {"tau": 0.02 * np.sin(2 * np.pi * np.arange(1, n + 1) * t),
                     "M": 1e-3 * np.cos(5 * t + np.arange(n * N)).reshape(n, N),
                     "F_tip": np.array([0.005 * np.sin(7 * t), 0.01 * np.cos(3 * t)])}
         r = mc.compare_with_fmu(fmu, n, N, disc, stop_time=1.0, phi0=phi0, J_payload=Jp,
-                                c=0.0 if case == "free" else 0.15, inputs=u if case == "inputs" else None)
+                                c=0.0 if case == "free" else 0.15, inputs=u if case == "inputs" else None,
+                                theta0=[0.3, -0.4] if case == "gravity" else None,
+                                gravity=0.5 if case == "gravity" else 0.0)
         worst = max(r[k] for k in ("theta_error", "phi_error", "dtheta_error", "dphi_error"))
         rows.append({"topology": f"{n}x{N} {disc}", "case": case, "largest_relative_difference": worst,
                      "phi_amplitude_rad": r["phi_amplitude"], "mujoco_warnings": r["warnings"]})
@@ -492,7 +494,8 @@ def _independent_engine(fmu_dir, checks, quick):
     warned = [x for x in rows if x["mujoco_warnings"]]
     checks.append(ck.Check(name, bool(worst <= 1e-4 and not warned), worst, 1e-4, "1",
                            "; ".join(f"{x['topology']} {x['case']}: {x['largest_relative_difference']:.1e}" for x in rows)
-                           + (f"; MuJoCo warned: {warned}" if warned else "") + " (1 s, |phi| <= 1e-3 rad)"))
+                           + (f"; MuJoCo warned: {warned}" if warned else "") + " (1 s, |phi| <= 1e-3 rad; gravity "
+                           "0.5 m/s^2 from theta = (0.3, -0.4))"))
     out = {"rows": rows}
     if keep is not None:
         import matplotlib
