@@ -89,6 +89,21 @@ def _settings(quick: bool) -> dict:
                 Ns=(2, 4, 8, 16, 32, 64, 128), T_fmu_free=1.0)
 
 
+def run_section(checks: list, title: str, fn, *args):
+    """``fn(*args)``; if it raises, a failed check ``"<title>: ran to completion"`` (with the error) is
+    appended to ``checks`` and None returned, so that a model which diverges fails a check instead of
+    ending the verification without a report."""
+    try:
+        return fn(*args)
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:
+        checks.append(ck.Check(name=f"{title}: ran to completion", passed=False, value=float("nan"),
+                               limit=float("nan"), unit="",
+                               detail=f"{type(exc).__name__}: {exc}".splitlines()[0][:500]))
+        return None
+
+
 def run_verification(out_dir="verification", quick: bool = False, progress: bool = True,
                      workers: int = 2) -> dict:
     """Run every check, write the report, return the summary (``{"passed", "checks", "studies"}``)."""
@@ -134,55 +149,68 @@ def run_verification(out_dir="verification", quick: bool = False, progress: bool
             for h in steps:
                 futures[("scheme", name, scheme, h)] = pool.submit(
                     jobs.run_scheme, name, scheme, h, S["T_scen"][name], str(fmu_dir / f"{name}_{scheme}_{h:g}"))
+
+    def section(title, fn, *args):
+        return run_section(checks, title, fn, *args)
+
+    def study(key, title, fn, *args, figure=None, figure_name=None):
+        """A section whose result is a study of the report (and may carry a figure)."""
+        result = section(title, fn, *args)
+        if result is not None:
+            if figure is not None and figure in result:
+                figures[figure_name] = result.pop(figure)
+            studies[key] = result
+
     try:
         # ---- 1. plant FMU energy (in this process, while the workers run)
         say("plant FMU: free vibration, random inputs, chirp")
-        plant_runs = _plant_energy(plant_fmu, S, checks)
-        figures["plant_energy"] = _plant_energy_figure(plant_runs)
+        plant_runs = section("plant FMU energy", _plant_energy, plant_fmu, S, checks)
+        if plant_runs is not None:
+            figures["plant_energy"] = _plant_energy_figure(plant_runs)
 
         # ---- 5. convergence (library) and the references
         say("convergence to the elastica, buckling, frequencies")
-        conv = _convergence(S["Ns"], checks)
-        studies["convergence"] = conv["table"]
-        figures.update(conv["figures"])
+        conv = section("convergence to the elastica", _convergence, S["Ns"], checks)
+        if conv is not None:
+            studies["convergence"] = conv["table"]
+            figures.update(conv["figures"])
 
         # ---- 4c. linearized plant
         say("linearized plant: positive realness, modes; controller passivity")
-        studies["linear_plant"] = _linear_plant(checks)
-        figures["positive_real"] = studies["linear_plant"].pop("figure")
-        _controller_passivity(checks, quick)
+        study("linear_plant", "linearized plant", _linear_plant, checks,
+              figure="figure", figure_name="positive_real")
+        section("controller passivity", _controller_passivity, checks, quick)
 
         # ---- 6. through the plant FMU
         say("statics and free vibration through the plant FMU")
-        studies["plant_fmu_static_dynamic"] = _through_fmu(one_link, S, checks)
-        figures["fmu_spectrum"] = studies["plant_fmu_static_dynamic"].pop("figure")
+        study("plant_fmu_static_dynamic", "statics and free vibration through the plant FMU", _through_fmu,
+              one_link, S, checks, figure="figure", figure_name="fmu_spectrum")
 
         # ---- 8. dissipation against closed forms, and an independent engine
         say("dissipation against closed forms; the same chain in MuJoCo")
-        studies["dissipation"] = _dissipation(fmu_dir, checks)
-        figures["dissipation"] = studies["dissipation"].pop("figure")
-        studies["independent_engine"] = _independent_engine(fmu_dir, checks, quick)
-        if "figure" in studies["independent_engine"]:
-            figures["independent_engine"] = studies["independent_engine"].pop("figure")
+        study("dissipation", "dissipation against closed forms", _dissipation, fmu_dir, checks,
+              figure="figure", figure_name="dissipation")
+        study("independent_engine", "independent engine (MuJoCo)", _independent_engine, fmu_dir, checks, quick,
+              figure="figure", figure_name="independent_engine")
 
         # ---- 2. scenarios
         say("the paper's scenarios through the FMUs (Gauss-Seidel) and the monolithic reference")
-        studies["scenarios"] = _scenarios(futures, S, checks, DEFAULT_STEP)
-        figures["scenarios"] = studies["scenarios"].pop("figure")
+        study("scenarios", "the paper's scenarios", _scenarios, futures, S, checks, DEFAULT_STEP,
+              figure="figure", figure_name="scenarios")
 
         # ---- 3. coupling energy against the step
         say("coupling energy against the communication step")
-        studies["coupling_energy"] = _coupling_energy(futures, S, checks)
-        figures["coupling_energy"] = studies["coupling_energy"].pop("figure")
+        study("coupling_energy", "coupling energy against the step", _coupling_energy, futures, S, checks,
+              figure="figure", figure_name="coupling_energy")
 
         # ---- 7. coupling schemes at large communication steps
         say("coupling schemes at 1e-4 to 1e-1 s against the monolithic reference")
-        studies["schemes"] = _schemes(futures, S, checks)
+        study("schemes", "coupling schemes at large steps", _schemes, futures, S, checks)
 
         # ---- 4b. passivity observer scans
         say("passivity observer: largest passive communication step")
-        studies["passivity_observer"] = _passivity_scan(futures, checks)
-        figures["passivity_observer"] = studies["passivity_observer"].pop("figure")
+        study("passivity_observer", "passivity observer scan", _passivity_scan, futures, checks,
+              figure="figure", figure_name="passivity_observer")
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 

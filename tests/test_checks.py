@@ -117,3 +117,18 @@ def test_positive_real_fails_on_a_non_positive_real_system():
     G[:, 0, 0] = G[:, 1, 1] = 1 / (s + 1)
     G[:, 0, 1] = 3.0
     assert not ck.check_positive_real(w, G).passed
+
+
+def test_a_section_that_raises_becomes_a_failed_check_and_the_rest_goes_on():
+    from harness.verify import run_section
+
+    def diverging():
+        raise RuntimeError("closed-loop integration diverged at t = 0.0017 s\nsecond line")
+
+    checks = []
+    assert run_section(checks, "controller passivity", diverging) is None
+    assert run_section(checks, "fine", lambda x: x + 1, 1) == 2
+    assert len(checks) == 1
+    c = checks[0].to_dict()
+    assert c["name"] == "controller passivity: ran to completion" and c["passed"] is False
+    assert c["detail"] == "RuntimeError: closed-loop integration diverged at t = 0.0017 s"
