@@ -53,8 +53,11 @@ def cycles(fmu, n: int, every: int, report=print) -> list:
 
 
 def growth_per_instance(curve) -> float:
-    """Bytes per instance from the second point of ``curve`` to the last."""
-    (k0, r0, _), (k1, r1, _) = curve[1], curve[-1]
+    """Bytes per instance over the second half of ``curve``.
+
+    The first instances warm up allocators and caches (a step of up to a few MiB, seen anywhere in
+    the first few hundred cycles); a leak grows in every window, so the later half measures it."""
+    (k0, r0, _), (k1, r1, _) = curve[len(curve) // 2], curve[-1]
     return (r1 - r0) * 1024.0 / (k1 - k0)
 
 
@@ -69,7 +72,7 @@ def main():
     with tempfile.TemporaryDirectory(prefix="flexarm_mem_") as tmp:
         fmu = (build_plant if args.fmu == "plant" else build_controller)(2, 4, "paper", tmp)
         curve = cycles(fmu, args.cycles, args.every)
-    print(f"growth after the first {args.every} cycles: {growth_per_instance(curve):.0f} bytes per instance")
+    print(f"growth over the second half of the run: {growth_per_instance(curve):.0f} bytes per instance")
 
 
 if __name__ == "__main__":

@@ -170,8 +170,13 @@ def test_memory_per_instance_stays_below_a_kilobyte(system_2x4):
         from instance_memory import cycles, growth_per_instance
     finally:
         sys.path.pop(0)
+    # The measure sees a leak of 4 kB per instance behind a warm-up step of 3 MiB ...
+    leaky = [(k, 470000 + (3000 if k >= 100 else 0) + 4 * k, 0.0) for k in range(0, 801, 100)]
+    assert growth_per_instance(leaky) > 4000
+    # ... and a warm-up step alone is not a leak.
+    assert growth_per_instance([(k, 470000 + (3000 if k >= 300 else 0), 0.0) for k in range(0, 801, 100)]) == 0
     for fmu in (system_2x4["plant"], system_2x4["controller"]):
-        curve = cycles(fmu, 600, 150, report=None)
+        curve = cycles(fmu, 800, 100, report=None)
         assert growth_per_instance(curve) < 1024, curve
 
 
