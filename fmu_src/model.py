@@ -225,6 +225,14 @@ class ArmModel:
         hz[n:] = Gs @ dz[n:] ** 2
         return self.T.T @ hz
 
+    def stiffness_matrix(self, q):
+        """``d^2 U/dq^2`` of the spring energy at ``q``: ``D^T diag(b cos phi) D``, shape (n_q, n_q) (N m/rad)."""
+        return self.D.T @ ((self.spring_b * np.cos(self.D @ q))[:, None] * self.D)
+
+    def damping_matrix(self):
+        """The Rayleigh damping in generalized coordinates, ``D^T diag(c) D``, shape (n_q, n_q) (N m s/rad)."""
+        return self.D.T @ (self.spring_c[:, None] * self.D)
+
     # ----------------------------------------------------------------- forces
     def elastic_forces(self, q):
         """``-dU/dq`` of the spring energy ``sum b (1 - cos phi)`` (eq. 9), shape (n_q,)."""

@@ -35,8 +35,8 @@ def linearize(params: ArmParameters, theta0=None, phi0=None):
     phi0 = np.zeros((n, params.n_segments)) if phi0 is None else np.asarray(phi0, float)
     q0 = m.coordinates_from(theta0, phi0)
     Mq = m.mass_matrix(q0)
-    K = m.D.T @ np.diag(m.spring_b * np.cos(m.D @ q0)) @ m.D
-    Cd = m.D.T @ np.diag(m.spring_c) @ m.D
+    K = m.stiffness_matrix(q0)
+    Cd = m.damping_matrix()
     E = np.zeros((nq, n))
     E[np.arange(n), np.arange(n)] = 1.0
     Bq = np.hstack([E, m.D.T])                      # generalized forces of u = [tau, M]
