@@ -38,7 +38,7 @@ MUTATIONS = {
          "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-abs(v / v_s[i]))")],
     "friction acting with the wrong sign": [
         ("fmu_src/plant.py", "u.F_tip, -tau_f, f)", "u.F_tip, tau_f, f)"),
-        ("fmu_src/compiled.py", "joint[i] = tau[i] - y[2 * nq + i]", "joint[i] = tau[i] + y[2 * nq + i]")],
+        ("fmu_src/compiled.py", "joint = tau[i] - y[2 * nq + i]", "joint = tau[i] + y[2 * nq + i]")],
     "friction stiffness k_f x 10": [
         ("fmu_src/parameters.py", "        self.validate()\n\n    # ------------------------------------------------------------------ checks",
          "        self.validate()\n        self.k_f = 10.0 * self.k_f\n\n    # ---------------------------------------------------------- checks")],
@@ -51,13 +51,15 @@ MUTATIONS = {
     "end points lumped with a full share of the link mass": [
         ("fmu_src/model.py", "w[0] = w[-1] = 0.5", "w[0] = w[-1] = 1.0")],
     "payload inertia x 2": [
-        ("fmu_src/model.py", "Mc += p.J_payload * np.outer(w, w)", "Mc += 2.0 * p.J_payload * np.outer(w, w)")],
+        ("fmu_src/model.py", "Mc += p.J_payload * np.outer(w, w)", "Mc += 2.0 * p.J_payload * np.outer(w, w)"),
+        ("fmu_src/compiled.py", "rot[nb - 1] += params.J_payload", "rot[nb - 1] += 2.0 * params.J_payload"),
+        ("fmu_src/compiled.py", "payload_sm = float(params.J_payload)", "payload_sm = 2.0 * float(params.J_payload)")],
     "gravity along +Y0": [
         ("fmu_src/model.py", "Qz[self.n_links:] = -g * self._lS * np.cos(beta)", "Qz[self.n_links:] = g * self._lS * np.cos(beta)"),
         ("fmu_src/model.py", "return float(g * self._lS @ np.sin(beta))", "return float(-g * self._lS @ np.sin(beta))"),
         ("fmu_src/model.py", "rhs[n:] -= g * self._lS * c", "rhs[n:] += g * self._lS * c"),
-        ("fmu_src/compiled.py", "b[n + m] -= gravity * lS[m] * c[m]", "b[n + m] += gravity * lS[m] * c[m]"),
-        ("fmu_src/compiled.py", "E_grav += gravity * lS[m] * s[m]", "E_grav -= gravity * lS[m] * s[m]")],
+        ("fmu_src/compiled.py", "fy = ext[k, 1] - m * gravity", "fy = ext[k, 1] + m * gravity"),
+        ("fmu_src/compiled.py", "E_grav += gravity * lS[m] * s", "E_grav -= gravity * lS[m] * s")],
     "control damper with the wrong sign": [
         ("fmu_src/controller.py", "f = -self.Kc[:, None] * e - self.Cc[:, None] * v", "f = -self.Kc[:, None] * e + self.Cc[:, None] * v"),
         ("fmu_src/compiled.py", "f[i, 0] = -Kc[i] * ex - Cc[i] * rx", "f[i, 0] = -Kc[i] * ex + Cc[i] * rx"),

@@ -41,7 +41,23 @@ from .parameters import ArmParameters
 #: The others are scipy.integrate.solve_ivp methods, restarted at every step:
 #: LSODA switches between non-stiff Adams and stiff BDF by itself; Radau and BDF
 #: are implicit.
-METHODS = ("DOPRI5", "RADAU5", "LSODA", "Radau", "BDF", "DOP853", "RK45")
+#: ``BDF5``, the project's compiled variable-order BDF (orders 1-5, scipy's BDF
+#: formulas) with the Newton matrix factored in O(N) by the chain's recursion, carries
+#: its history from step to step: the method for many segments.
+#: ``auto`` (the default) picks DOPRI5 or BDF5 from the chain's stiffness when the
+#: first step is taken (:func:`choose_method`).
+METHODS = ("auto", "DOPRI5", "RADAU5", "BDF5", "LSODA", "Radau", "BDF", "DOP853", "RK45")
+#: The methods that exist only compiled (numba).
+COMPILED_ONLY = ("RADAU5", "BDF5")
+#: ``auto`` takes DOPRI5 while its stability limit, about ``3.3 / |lambda|_max``, is at least
+#: this long (s), BDF5 otherwise. Measured (plant alone, 2 links, tolerance 1e-8, free
+#: vibration, sliding or not): DOPRI5 is 1.5 times faster than BDF5 at 4 segments per link
+#: (|lambda|_max = 650 1/s), they break even at 8 (1.1e4 1/s), BDF5 is 7 times faster at 16
+#: (9.7e4 1/s).
+AUTO_EXPLICIT_STEP = 3e-4
+#: Above this many coordinates ``auto`` takes BDF5 without computing eigenvalues: such a
+#: chain is always stiff (more than 90 segments in all).
+AUTO_DENSE_LIMIT = 200
 
 #: The work one :meth:`PlantSimulator.advance` may do: integrator steps (accepted and
 #: rejected). A step that needs more is refused with the state unchanged, so a host that asks
@@ -226,6 +242,38 @@ class _LsodaWorkArrays:
                     ctypes.pythonapi.Py_DecRef(obj)
 
 
+def highest_rate(model: ArmModel, q, tip_K=None, tip_C=None) -> float:
+    """The largest ``|lambda|`` (1/s) of the chain linearized at rest about ``q``:
+    eigenvalues of ``[[0, I], [-M^-1 K, -M^-1 C]]`` with the springs' stiffness and
+    Rayleigh damping, plus spring-dampers ``tip_K`` (N/m), ``tip_C`` (N s/m) (n_links,)
+    at the link tips if given (the interface springs). What limits an explicit step."""
+    M = model.mass_matrix(q)
+    K = model.stiffness_matrix(q)
+    C = model.damping_matrix()
+    if tip_K is not None or tip_C is not None:
+        J = model.tip_jacobians(q)  # (n, 2, n_q)
+        for i in range(model.n_links):
+            JJ = J[i].T @ J[i]
+            K = K + (0.0 if tip_K is None else float(tip_K[i])) * JJ
+            C = C + (0.0 if tip_C is None else float(tip_C[i])) * JJ
+    nq = model.n_q
+    Minv = np.linalg.inv(M)
+    A = np.zeros((2 * nq, 2 * nq))
+    A[:nq, nq:] = np.eye(nq)
+    A[nq:, :nq] = -Minv @ K
+    A[nq:, nq:] = -Minv @ C
+    return float(np.abs(np.linalg.eigvals(A)).max())
+
+
+def choose_method(model: ArmModel, q, compiled: bool, tip_K=None, tip_C=None) -> str:
+    """What ``method="auto"`` integrates with: ``DOPRI5`` for a chain whose highest rate
+    (:func:`highest_rate`) lets an explicit method take steps of at least
+    :data:`AUTO_EXPLICIT_STEP`, else ``BDF5`` (``LSODA`` without numba)."""
+    if model.n_q <= AUTO_DENSE_LIMIT and 3.3 / highest_rate(model, q, tip_K, tip_C) >= AUTO_EXPLICIT_STEP:
+        return "DOPRI5"
+    return "BDF5" if compiled else "LSODA"
+
+
 class PlantSimulator:
     """One arm, its state and its energy ledger.
 
@@ -235,7 +283,8 @@ class PlantSimulator:
     rtol, atol : float
         Relative and absolute tolerances of the step integrator.
     method : str
-        One of :data:`METHODS`.
+        One of :data:`METHODS`; ``auto`` (default) is resolved at the first step after
+        :meth:`reset` (:func:`choose_method`, with the interface springs of that step).
     compiled : bool, optional
         Integrate ``DOPRI5`` and evaluate the ledger with the numba kernels of
         :mod:`fmu_src.compiled` (default: whenever they are available), or with the
@@ -254,7 +303,7 @@ class PlantSimulator:
     """
 
     def __init__(self, params: ArmParameters, rtol: float = 1e-8, atol: float = 1e-10,
-                 method: str = "LSODA", compiled: bool | None = None, max_steps: int = DEFAULT_MAX_STEPS):
+                 method: str = "auto", compiled: bool | None = None, max_steps: int = DEFAULT_MAX_STEPS):
         if method not in METHODS:
             raise ValueError(f"invalid parameter method = {method!r}: must be one of {', '.join(METHODS)}")
         for name, v in (("rtol", rtol), ("atol", atol)):
@@ -265,7 +314,11 @@ class PlantSimulator:
         self.max_steps = int(max_steps)
         self.params = params
         self.model = ArmModel(params)
-        self.rtol, self.atol, self.method = float(rtol), float(atol), method
+        self.rtol, self.atol = float(rtol), float(atol)
+        #: The method asked for; :attr:`method` is the one integrating (``None`` until ``auto``
+        #: has chosen).
+        self.requested_method = method
+        self.method = None if method == "auto" else method
         n = params.n_links
         nq = self.model.n_q
         self.n_q = nq
@@ -278,13 +331,13 @@ class PlantSimulator:
         self.compiled = _compiled.AVAILABLE if compiled is None else bool(compiled)
         if self.compiled and not _compiled.AVAILABLE:
             raise ValueError("invalid parameter compiled = True: numba is not available")
-        if method == "RADAU5" and not self.compiled:
-            raise ValueError("invalid parameter method = 'RADAU5': it is compiled with numba, which is "
-                             "not available (or FLEXARM_COMPILED=0); use DOPRI5 or Radau")
+        if method in COMPILED_ONLY and not self.compiled:
+            raise ValueError(f"invalid parameter method = {method!r}: it is compiled with numba, which is "
+                             "not available (or FLEXARM_COMPILED=0); use DOPRI5, Radau or BDF")
         self._md = _compiled.model_data(self.model, params) if self.compiled else None
-        ny = 2 * nq + n + 5
-        self._jacobian = np.zeros((ny, ny))       # RADAU5's carried Jacobian ...
-        self._jacobian_state = np.zeros(1, np.int64)  # ... valid when [0] == 1
+        #: BDF5's history (the backward differences of the solution), carried from one step to
+        #: the next; its first entry is 0 while there is none.
+        self._history = np.zeros(_compiled.bdf_carry_size(2 * nq + n + 5))
         #: Work counters of the compiled integrators, :data:`fmu_src.compiled.STATS` (int64).
         self.stats = np.zeros(len(_compiled.STATS), np.int64)
         self._u_data = self._u_data_of = None
@@ -311,8 +364,10 @@ class PlantSimulator:
         self.anchor_path = None
         self.E0 = self.stored_energy()
         self._first_step = None
-        if hasattr(self, "_jacobian_state"):
-            self._jacobian_state[0] = 0
+        if hasattr(self, "_history"):
+            self._history[0] = 0.0
+        if self.requested_method == "auto":
+            self.method = None
 
     @property
     def q(self):
@@ -421,18 +476,27 @@ class PlantSimulator:
         self.anchor_path = u.interface if itf is not None else None
 
     def _integrate(self, h: float, u: PlantInputs) -> None:
-        if self.method in ("DOPRI5", "RADAU5") and self.compiled:
+        if self.method is None:
+            itf = u.interface
+            self.method = choose_method(self.model, self.q, self.compiled,
+                                        None if itf is None else itf.K, None if itf is None else itf.C)
+        if self.method in ("DOPRI5", "RADAU5", "BDF5") and self.compiled:
             if u is not self._u_data_of:
                 self._u_data = _compiled.input_data(u, self.params.n_links)
                 self._u_data_of = u
-            if self.method == "DOPRI5":
+            if self.method == "BDF5":
+                status, y_new, t_stop = _compiled.bdf5_advance(
+                    self.t, float(h), self.y, self._history, self.rtol, self.atol, self._md, self._u_data,
+                    self.stats, self.max_steps)
+                dt = float(self._history[2]) if status == _compiled.OK else self._first_step
+            elif self.method == "DOPRI5":
                 status, y_new, dt, t_stop = _compiled.dopri5_advance(
                     self.t, float(h), self.y, self._first_step or 0.0, self.rtol, self.atol, self._md, self._u_data,
                     self.stats, self.max_steps)
             else:
                 status, y_new, dt, t_stop = _compiled.radau5_advance(
                     self.t, float(h), self.y, self._first_step or 0.0, self.rtol, self.atol, self._md, self._u_data,
-                    self._jacobian, self._jacobian_state, self.stats, self.max_steps)
+                    self.stats, self.max_steps)
             if status == _compiled.WORK_LIMIT:
                 raise IntegrationError(self._work_limit_message(h, t_stop))
             if status != _compiled.OK:

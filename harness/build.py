@@ -178,7 +178,43 @@ def install_guard(fmu: Path) -> bool:
     return True
 
 
+_KERNELS_COMPILED = False
+
+
+def compile_kernels() -> bool:
+    """Compile every numba kernel the FMUs run (:mod:`fmu_src.compiled`) into the cache they
+    load from (:func:`fmu_src.compiled.cache_dir`, keyed by the kernels' source, so the FMUs'
+    own copy finds it): the first ``fmi2DoStep`` in a host then loads machine code instead
+    of compiling for tens of seconds. Once per process; False if numba is not available."""
+    global _KERNELS_COMPILED
+    from fmu_src import compiled
+    if not compiled.AVAILABLE:
+        return False
+    if _KERNELS_COMPILED:
+        return True
+    import numpy as np
+
+    from fmu_src.controller import EnergyController
+    from fmu_src.parameters import ArmParameters
+    from fmu_src.plant import InterfaceSprings, PlantInputs, PlantSimulator
+    from fmu_src.trajectory import STRAIGHT, Trajectory
+
+    p = ArmParameters(n_links=2, n_segments=2)
+    springs = InterfaceSprings(K=np.full(2, 1e3), C=np.full(2, 1.0), t0=0.0, a0=np.zeros((2, 2)),
+                               v0=np.zeros((2, 2)), acc=np.zeros((2, 2)))
+    for method in ("DOPRI5", "BDF5", "RADAU5"):
+        sim = PlantSimulator(p, method=method)
+        sim.advance(1e-3)
+        sim.advance(1e-3, PlantInputs(np.zeros(2), np.zeros((2, 2)), np.zeros(2), springs))
+        sim.stored_energy()
+    law = EnergyController(PlantSimulator(p).model, 4e5, 0.0, Trajectory(STRAIGHT, p.L, T_task=2.0))
+    law.actions(np.zeros(2), np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2)), 0.0)
+    _KERNELS_COMPILED = True
+    return True
+
+
 def _build(script_name: str, script: str, out_dir: Path) -> Path:
+    compile_kernels()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="flexarm_build_") as tmp:

@@ -13,6 +13,7 @@ import warnings
 from pathlib import Path
 
 from fmu_src.parameters import DISCRETIZATIONS, ParameterError
+from fmu_src.plant import METHODS
 
 
 class UsageError(ValueError):
@@ -72,7 +73,7 @@ def _cmd_simulate(args) -> int:
     from harness.scenarios import run_scenario
 
     overrides = _parse_set(args.set)
-    for name in ("Kc", "Cc", "T_task", "stop_time", "elbow", "discretization"):
+    for name in ("Kc", "Cc", "T_task", "stop_time", "elbow", "discretization", "integrator"):
         value = getattr(args, name)
         if value is not None:
             overrides[name] = value
@@ -137,6 +138,9 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--stop-time", type=float, default=None, help="end of the run, s")
     s.add_argument("--elbow", type=int, choices=(1, -1), default=None,
                    help="inverse-kinematics branch (default -1: theta_2 <= 0)")
+    s.add_argument("--integrator", choices=METHODS, default=None,
+                   help="the plant FMU's step integrator (default auto: DOPRI5 or BDF5 from the chain's "
+                        "stiffness)")
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="plant parameter override")
     s.add_argument("--out", default="results", help="output folder (default ./results)")
     s.add_argument("--quiet", action="store_true", help="no progress display")

@@ -24,7 +24,7 @@ import numpy as np
 from fmu_src.closed_loop import ClosedLoopSimulator
 from fmu_src.controller import EnergyController
 from fmu_src.parameters import LINK_PARAMETERS, SCALAR_PARAMETERS, ArmParameters, ParameterError
-from fmu_src.plant import PlantSimulator
+from fmu_src.plant import METHODS, PlantSimulator
 from fmu_src.slaves._fmi import index_names
 from fmu_src.slaves.energy_controller import CONTROLLER_OUTPUTS
 from fmu_src.slaves.flexible_arm import PLANT_OUTPUTS
@@ -64,6 +64,11 @@ class Scenario:
     elbow: int = -1
     n_segments: int = 4
     discretization: str = "paper"
+    #: The plant FMU's step integrator (``fmu_src.plant.METHODS``); ``auto`` picks DOPRI5 or
+    #: BDF5 from the chain's stiffness, with the interface springs if the coupling hands them across.
+    integrator: str = "auto"
+    #: The plant FMU's relative tolerance (absolute = tolerance / 100).
+    tolerance: float = 1e-8
     plant: dict = field(default_factory=dict)
 
     def arm_parameters(self) -> ArmParameters:
@@ -78,7 +83,7 @@ class Scenario:
         """``{"plant": {...}, "controller": {...}}`` FMI start values of this scenario."""
         p = self.arm_parameters()
         theta0 = self.trajectory_model(p).start_joint_angles()
-        plant = {"integrator": "DOPRI5"}
+        plant = {"integrator": self.integrator, "tolerance": float(self.tolerance)}
         for name in LINK_PARAMETERS:
             plant.update({v: float(getattr(p, name)[i]) for i, (v, _) in enumerate(index_names(name, (2,)))})
         for name in SCALAR_PARAMETERS:
@@ -116,7 +121,9 @@ def make_scenario(name: str, **overrides) -> Scenario:
     check_topology(2, sc.n_segments, sc.discretization)  # before anything of that size is made
     sc.arm_parameters()  # validate now, naming the parameter
     sc.trajectory_model()
-    for k in ("Kc", "Cc", "T_task", "stop_time"):
+    if sc.integrator not in METHODS:
+        raise ParameterError("integrator", sc.integrator, f"must be one of {', '.join(METHODS)}")
+    for k in ("Kc", "Cc", "T_task", "stop_time", "tolerance"):
         v = getattr(sc, k)
         if not math.isfinite(v) or v < 0 or (v == 0 and k != "Cc"):
             raise ParameterError(k, v, "must be > 0 and finite" if k != "Cc" else "must be >= 0 and finite")

@@ -1,7 +1,7 @@
 """The compiled kernels (fmu_src.compiled) against the numpy model, and RADAU5 against scipy.
 
 The numba right-hand side must be the numpy one term for term; the compiled DOPRI5 must
-take the numpy twin's steps; RADAU5, our own implicit integrator, is checked against an
+take the numpy twin's steps; RADAU5 and BDF5, our own implicit integrators, are checked against an
 independent one (scipy's DOP853 at a tight tolerance) and for its energy ledger. Also the
 anchor continuation of the interface springs: a re-sampled anchor path creates no energy.
 """
@@ -85,17 +85,24 @@ def _interface_ledger(sim):
 
 
 def test_compiled_dopri5_takes_the_numpy_twins_steps():
+    # Same control, the same equations up to the order of the arithmetic (the articulated-body
+    # recursion against the dense solve): where accuracy sets the steps, the same steps.
+    a = _swing("DOPRI5", 1e-2, 20, 1e-8, compiled_=True)
+    b = _swing("DOPRI5", 1e-2, 20, 1e-8, compiled_=False)
+    np.testing.assert_allclose(a.y, b.y, rtol=1e-10, atol=1e-12)
+    assert a._first_step == pytest.approx(b._first_step, rel=1e-6)
+    # With the stiff interface springs the steps sit at DOPRI5's stability limit, where the
+    # accept/reject sequence amplifies round-off: the states still agree far below the tolerance.
     a = _swing("DOPRI5", 1e-2, 20, 1e-8, compiled_=True, interface=True)
     b = _swing("DOPRI5", 1e-2, 20, 1e-8, compiled_=False, interface=True)
-    # Same control, same arithmetic up to summation order: equal far below the tolerance (1e-8).
     np.testing.assert_allclose(a.y, b.y, rtol=1e-7, atol=1e-10)
-    assert a._first_step == pytest.approx(b._first_step, rel=1e-3)
 
 
+@pytest.mark.parametrize("method", ["RADAU5", "BDF5"])
 @pytest.mark.parametrize("h", [1e-3, 2e-2])
-def test_radau5_matches_dop853_and_keeps_the_ledger(h):
+def test_implicit_methods_match_dop853_and_keep_the_ledger(h, method):
     T = 0.2
-    sim = _swing("RADAU5", h, int(round(T / h)), 1e-9)
+    sim = _swing(method, h, int(round(T / h)), 1e-9)
     ref = PlantSimulator(ArmParameters(n_links=2, n_segments=4))
     ref.reset(theta0=[0.3, -0.6], phi0=np.full((2, 4), 0.03), dtheta0=[1.5, -2.0])
     u = PlantInputs(np.array([0.3, -0.1]), np.full((2, 4), 0.05), np.array([0.2, -0.4]))
@@ -105,33 +112,36 @@ def test_radau5_matches_dop853_and_keeps_the_ledger(h):
     assert sim.stats[compiled.STATS.index("jacobians")] >= 1
 
 
-def test_radau5_is_not_bound_by_stiffness():
+def test_implicit_methods_are_not_bound_by_stiffness():
     """With 16 bars per link the highest spring mode is far beyond the motion: the explicit
-    method needs steps set by stability, the L-stable one steps over it."""
+    method needs steps set by stability, the implicit ones step over it."""
     p = ArmParameters(n_links=2, n_segments=16)
     steps = {}
-    for method in ("DOPRI5", "RADAU5"):
+    for method in ("DOPRI5", "RADAU5", "BDF5"):
         sim = PlantSimulator(p, rtol=1e-6, atol=1e-8, method=method)
         sim.reset(theta0=[0.3, -0.6], dtheta0=[1.0, -1.0])
         for _ in range(10):
             sim.advance(1e-2, PlantInputs(np.array([0.3, -0.1]), np.zeros((2, 16))))
         steps[method] = int(sim.stats[compiled.STATS.index("steps")])
     assert steps["RADAU5"] * 5 < steps["DOPRI5"], steps
+    assert steps["BDF5"] * 5 < steps["DOPRI5"], steps
 
 
-def test_radau5_failure_leaves_the_state_unchanged():
-    sim = PlantSimulator(ArmParameters(n_links=2, n_segments=4), method="RADAU5")
+@pytest.mark.parametrize("method", ["RADAU5", "BDF5"])
+def test_implicit_failure_leaves_the_state_unchanged(method):
+    sim = PlantSimulator(ArmParameters(n_links=2, n_segments=4), method=method)
     sim.reset(dtheta0=[1.0, 0.0])
     sim.advance(1e-3)
-    y, t = sim.y.copy(), sim.t
+    y, t, history = sim.y.copy(), sim.t, sim._history.copy()
     sim.rtol = sim.atol = 1e-300  # impossible accuracy: the step size underflows
-    with pytest.raises(IntegrationError, match="RADAU5"):
+    with pytest.raises(IntegrationError, match=method):
         sim.advance(1e-3, PlantInputs(np.array([1.0, 0.0]), np.zeros((2, 4))))
     np.testing.assert_array_equal(sim.y, y)
+    np.testing.assert_array_equal(sim._history, history)
     assert sim.t == t
 
 
-@pytest.mark.parametrize("method", ["DOPRI5", "RADAU5"])
+@pytest.mark.parametrize("method", ["DOPRI5", "RADAU5", "BDF5"])
 def test_resampled_anchors_create_no_energy(method):
     """Each step's anchor sample is off the previous step's path (circles sampled with no
     acceleration term): continued from where the last step left it, the springs' ledger
@@ -141,7 +151,10 @@ def test_resampled_anchors_create_no_energy(method):
     residual, led = _interface_ledger(sim)
     assert led["W_if_ref"] != 0.0 and led["W_if_damp"] > 0.0
     scale = abs(led["W_if_ref"]) + led["W_if_damp"]
-    assert abs(residual) < 1e-8 * scale
+    # The one-step methods close the books far below their tolerance (DOPRI5 and RADAU5: about
+    # 4e-3 of it here); BDF5's history spans the input changes at every step, and its ledger
+    # closes to about 500 times its tolerance (measured 5.5e-8 at 1e-10, 5.1e-6 at 1e-8).
+    assert abs(residual) < (2e-7 if method == "BDF5" else 1e-8) * scale
     jumped, _ = _interface_ledger(_swing(method, h, 20, 1e-10, interface=True, continued=False))
     assert abs(jumped) > 1e3 * max(abs(residual), 1e-14 * scale)
     # the path is continuous: a new sample continued from it starts where it ends
@@ -241,32 +254,59 @@ def test_identical_copies_of_the_kernels_share_one_cache(tmp_path):
 
 
 @pytest.mark.parametrize("m", [3.7e3, 2.9e3 - 1.6e3j])
-def test_reduced_newton_solve_equals_the_full_system(m):
-    """RADAU5 solves ``(m I - J) x = b`` through the system reduced by the kinematic rows
-    (``dq/dt = dq``); with such a J (and zero ledger columns) it is the dense solve."""
-    n, nq = 3, 18  # 3 links x 5 segments
-    n_dyn, ny = 2 * nq + n, 2 * nq + n + 5
-    rng = np.random.default_rng(4)
+@pytest.mark.parametrize("n, N, disc", [(1, 1, "second-order"), (2, 4, "paper"), (3, 3, "second-order")])
+def test_structured_newton_solve_equals_the_dense_system(m, n, N, disc):
+    """RADAU5 solves ``(m I - J) x = b`` by the articulated-body recursion, with ``J`` the stiff
+    part of the Jacobian: here ``J`` is assembled densely from the numpy model (its mass matrix,
+    the springs' tangent stiffness and damping through ``D``, the interface springs through
+    the tip Jacobians, the friction partials by central differences of the rhs) and solved
+    with numpy."""
+    p = ArmParameters(n_links=n, n_segments=N, discretization=disc, gravity=9.81, J_payload=0.02)
+    sim = PlantSimulator(p, method="RADAU5")
+    model, md, nq, ny = sim.model, sim._md, sim.model.n_q, sim.y.size
+    rng = np.random.default_rng(n * 10 + N)
+    y = np.zeros(ny)
+    y[:nq], y[nq:2 * nq] = rng.normal(0, 0.3, nq), rng.normal(0, 1.0, nq)
+    y[2 * nq:2 * nq + n] = rng.normal(0, 0.3, n) * p.tau_C
+    K_if, C_if = rng.uniform(1e3, 1e4, n), rng.uniform(1.0, 10.0, n)
+    u = PlantInputs.zeros(n, N)
+    u.interface = InterfaceSprings(K_if, C_if, 0.0, np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2)))
+    ud = compiled.input_data(u, n)
+    q, D, Jt = y[:nq], model.D, model.tip_jacobians(y[:nq])
+    K = D.T @ np.diag(model.spring_b * np.cos(D @ q)) @ D + sum(K_if[i] * Jt[i].T @ Jt[i] for i in range(n))
+    C = D.T @ np.diag(model.spring_c) @ D + sum(C_if[i] * Jt[i].T @ Jt[i] for i in range(n))
+    Fv, Ft = np.zeros(n), np.zeros(n)
+    for i in range(n):
+        for j, part in ((nq + i, Fv), (2 * nq + i, Ft)):
+            d = 1e-7 * max(1.0, abs(y[j]))
+            yp, yn, fp, fn = y.copy(), y.copy(), np.empty(ny), np.empty(ny)
+            yp[j] += d
+            yn[j] -= d
+            assert compiled.rhs(0.0, yp, fp, md, ud) and compiled.rhs(0.0, yn, fn, md, ud)
+            part[i] = (fp[2 * nq + i] - fn[2 * nq + i]) / (2 * d)
+    E = np.eye(nq)[:, :n]
+    Minv = np.linalg.inv(model.mass_matrix(q))
     J = np.zeros((ny, ny))
-    J[:nq, nq:2 * nq] = np.eye(nq)                               # dq/dt = dq, exactly
-    J[nq:n_dyn, :n_dyn] = rng.normal(scale=50.0, size=(nq + n, n_dyn))
-    J[n_dyn:, :n_dyn] = rng.normal(size=(5, n_dyn))             # the work integrals
+    J[:nq, nq:2 * nq] = np.eye(nq)
+    J[nq:2 * nq, :nq], J[nq:2 * nq, nq:2 * nq], J[nq:2 * nq, 2 * nq:2 * nq + n] = -Minv @ K, -Minv @ C, -Minv @ E
+    J[2 * nq:2 * nq + n, nq:2 * nq], J[2 * nq:2 * nq + n, 2 * nq:2 * nq + n] = (E * Fv).T, np.diag(Ft)
+    jd, F_real, F_complex = compiled.newton_workspace(md)
+    compiled._structured_jacobian(y, md, ud, jd)
+    F = F_complex if isinstance(m, complex) else F_real
+    assert compiled._newton_factor(md, jd, m, F)
     dtype = complex if isinstance(m, complex) else float
     b = rng.normal(size=ny).astype(dtype)
     expected = np.linalg.solve(m * np.eye(ny) - J, b)
-    A = np.empty((nq + n, nq + n), dtype=dtype)
-    compiled._reduced_matrix(J, nq, n_dyn, m, A)
-    piv = np.empty(nq + n, dtype=np.int64)
-    assert compiled._lu_factor(A, piv)
     x = b.copy()
-    compiled._block_solve(A, piv, J, nq, n_dyn, m, x)
-    np.testing.assert_allclose(x, expected, rtol=1e-10, atol=1e-12 * np.abs(expected).max())
+    compiled._newton_solve(md, jd, m, F, x)
+    np.testing.assert_allclose(x, expected, rtol=1e-9, atol=1e-10 * np.abs(expected).max())
 
 
-def test_radau5_matches_dop853_on_three_links_with_gravity():
+@pytest.mark.parametrize("method", ["RADAU5", "BDF5"])
+def test_implicit_methods_match_dop853_on_three_links_with_gravity(method):
     p = ArmParameters(n_links=3, n_segments=5, discretization="second-order", gravity=9.81,
                       k_f=[1000.0, 1000.0, 0.0])  # the last joint without friction
-    sim = PlantSimulator(p, rtol=1e-9, atol=1e-11, method="RADAU5")
+    sim = PlantSimulator(p, rtol=1e-9, atol=1e-11, method=method)
     sim.reset(theta0=[0.4, -0.5, 0.3], phi0=np.full((3, 5), 0.02), dtheta0=[1.0, -1.5, 0.5])
     ref = PlantSimulator(p)
     ref.reset(theta0=[0.4, -0.5, 0.3], phi0=np.full((3, 5), 0.02), dtheta0=[1.0, -1.5, 0.5])

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 from pythonfmu.default_experiment import DefaultExperiment
 
+from fmu_src.compiled import bdf_carry_problem
 from fmu_src.parameters import LINK_PARAMETERS, SCALAR_PARAMETERS, ArmParameters
 from fmu_src.plant import DEFAULT_MAX_STEPS, METHODS, InterfaceSprings, PlantInputs, PlantSimulator
 from fmu_src.slaves._fmi import ModelSlave
@@ -87,8 +88,9 @@ class FlexibleArmSlave(ModelSlave):
         self.declare("dphi0", "parameter", 0.0, "rad/s", "initial spring angle rate", spring)
         self.declare("tolerance", "parameter", 1e-8, "1",
                      "relative tolerance of the step integrator (absolute = tolerance/100)")
-        self.declare_string("integrator", "LSODA",
-                            f"step integrator, one of {', '.join(METHODS)} (see fmu_src.plant.METHODS)")
+        self.declare_string("integrator", "auto",
+                            f"step integrator, one of {', '.join(METHODS)} (auto: DOPRI5 or BDF5, by the chain's "
+                            "stiffness; see fmu_src.plant.METHODS)")
         self.declare_integer("max_steps", DEFAULT_MAX_STEPS,
                              "most integrator steps in one fmi2DoStep; a step that needs more is "
                              "discarded (fmi2Discard) with the state unchanged")
@@ -162,14 +164,14 @@ class FlexibleArmSlave(ModelSlave):
             return None
         return {"t": p.t, "y": p.y.tolist(), "E0": p.E0, "first_step": p._first_step,
                 "anchor_path": None if p.anchor_path is None else p.anchor_path.to_dict(),
-                "jacobian": p._jacobian.tolist() if p._jacobian_state[0] == 1 else None}
+                "history": p._history.tolist() if p._history[0] == 1.0 else None, "method": p.method}
 
     def check_model_state(self, state) -> None:
         if state is None:
             return
         p = self.plant
         ny = 0 if p is None else p.y.size
-        if not isinstance(state, dict) or set(state) != {"t", "y", "E0", "first_step", "anchor_path", "jacobian"}:
+        if not isinstance(state, dict) or set(state) != {"t", "y", "E0", "first_step", "anchor_path", "history", "method"}:
             raise ValueError("the FMU state is not a FlexibleArm plant state")
         y = np.asarray(state["y"], dtype=float)
         if y.shape != (ny,) or not np.all(np.isfinite(y)):
@@ -180,10 +182,12 @@ class FlexibleArmSlave(ModelSlave):
         dt = state["first_step"]
         if not (dt is None or (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0)):
             raise ValueError("the FMU state's step size is damaged")
-        if state["jacobian"] is not None:
-            jac = np.asarray(state["jacobian"], dtype=float)
-            if jac.shape != (ny, ny) or not np.all(np.isfinite(jac)):
-                raise ValueError("the FMU state's Jacobian is damaged")
+        if state["method"] is not None and (state["method"] not in METHODS or state["method"] == "auto"):
+            raise ValueError(f"the FMU state's integrator {state['method']!r} is not this FMU's")
+        if state["history"] is not None:
+            problem = bdf_carry_problem(state["history"], ny)
+            if problem is not None:
+                raise ValueError(f"the FMU state's integrator history {problem}")
         if state["anchor_path"] is not None:
             path = InterfaceSprings.from_dict(state["anchor_path"])
             n = self.N_LINKS
@@ -199,10 +203,13 @@ class FlexibleArmSlave(ModelSlave):
         p.t, p.y, p.E0, p._first_step = state["t"], np.array(state["y"], float), state["E0"], state["first_step"]
         path = state.get("anchor_path")
         p.anchor_path = None if path is None else InterfaceSprings.from_dict(path)
-        jac = state.get("jacobian")
-        p._jacobian_state[0] = 0 if jac is None else 1
-        if jac is not None:
-            p._jacobian[...] = np.array(jac, float)
+        if p.requested_method == "auto":
+            p.method = state["method"]
+        history = state.get("history")
+        if history is None:
+            p._history[0] = 0.0
+        else:
+            p._history[...] = np.array(history, float)
         p.inputs = self._inputs()
         self._publish()
 

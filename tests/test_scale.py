@@ -1,0 +1,125 @@
+"""Many segments: the integrator ``auto`` picks, the BDF5 history in the FMU state, and a
+freshly built FMU's first step in a new process (its kernels compiled at build time)."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fmu_src import compiled
+from fmu_src.parameters import ArmParameters
+from fmu_src.plant import (AUTO_EXPLICIT_STEP, InterfaceSprings, PlantInputs, PlantSimulator, choose_method,
+                           highest_rate)
+
+BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
+needs_numba = pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not available")
+
+
+@pytest.mark.parametrize("n, N, disc", [(1, 3, "paper"), (2, 6, "second-order")])
+def test_highest_rate_is_the_largest_eigenvalue_of_the_right_hand_sides_jacobian(n, N, disc):
+    """Against a finite-difference Jacobian of the plant's own right-hand side (the q, dq block:
+    at rest, friction adds no term there), so the linear algebra in ``highest_rate`` is checked
+    against the dynamics the integrators see."""
+    p = ArmParameters(n_links=n, n_segments=N, discretization=disc)
+    sim = PlantSimulator(p, method="DOPRI5")
+    sim.reset(theta0=np.linspace(0.3, -0.5, n))
+    u = PlantInputs.zeros(n, N)
+    nq = sim.n_q
+    y0 = sim.y.copy()
+    A = np.zeros((2 * nq, 2 * nq))
+    for j in range(2 * nq):
+        e = np.zeros_like(y0)
+        e[j] = 1e-7
+        A[:, j] = ((sim.rhs(0.0, y0 + e, u) - sim.rhs(0.0, y0 - e, u)) / 2e-7)[:2 * nq]
+    expected = np.abs(np.linalg.eigvals(A)).max()
+    assert highest_rate(sim.model, sim.q) == pytest.approx(expected, rel=1e-5)
+
+
+@needs_numba
+def test_auto_is_explicit_for_few_segments_and_bdf5_for_many():
+    methods = {}
+    for N in (4, 16):
+        sim = PlantSimulator(ArmParameters(n_links=2, n_segments=N, discretization="second-order"))
+        assert sim.method is None and sim.requested_method == "auto"
+        sim.advance(1e-3)
+        methods[N] = sim.method
+        sim.reset()
+        assert sim.method is None  # chosen again at the next first step
+    assert methods == {4: "DOPRI5", 16: "BDF5"}
+    # The rule: an explicit step limit of 3.3 / |lambda|_max against AUTO_EXPLICIT_STEP.
+    p4 = PlantSimulator(ArmParameters(n_links=2, n_segments=4)).model
+    assert 3.3 / highest_rate(p4, np.zeros(p4.n_q)) > AUTO_EXPLICIT_STEP
+    # Stiff interface springs at the tips make the same chain stiff.
+    q = np.zeros(p4.n_q)
+    assert choose_method(p4, q, True, np.full(2, 4e5), np.full(2, 1e3)) == "DOPRI5"  # the loop scenario's
+    assert choose_method(p4, q, True, np.full(2, 4e5), np.full(2, 1e4)) == "BDF5"
+    assert choose_method(p4, q, False, np.full(2, 4e5), np.full(2, 1e4)) == "LSODA"
+
+
+@needs_numba
+def test_auto_sees_the_interface_springs_of_the_first_step():
+    p = ArmParameters(n_links=2, n_segments=4)
+    itf = InterfaceSprings(np.full(2, 4e5), np.full(2, 1e4), 0.0, np.array([[0.5, 0.0], [1.0, 0.0]]),
+                           np.zeros((2, 2)), np.zeros((2, 2)))
+    sim = PlantSimulator(p)
+    sim.advance(1e-3, PlantInputs(np.zeros(2), np.zeros((2, 4)), np.zeros(2), itf))
+    assert sim.method == "BDF5"
+
+
+@needs_numba
+def test_bdf5_history_in_the_fmu_state_is_checked_before_anything_is_restored():
+    from fmu_src.slaves.flexible_arm import FlexibleArmSlave
+
+    class Arm2x4(FlexibleArmSlave):
+        N_LINKS, N_SEGMENTS = 2, 4
+
+    a = Arm2x4(instance_name="a")
+    a.integrator = "BDF5"
+    a.setup_experiment(0.0)
+    a.enter_initialization_mode()
+    a.exit_initialization_mode()
+    for k in range(5):
+        assert a.do_step(k * 1e-3, 1e-3)
+    state = a._get_fmu_state()
+    assert state["model"]["method"] == "BDF5" and state["model"]["history"][0] == 1.0
+    before = json.dumps(state)
+    for damage in ({1: 7.0}, {2: -1e-3}, {7: float("nan")}):
+        bad = json.loads(before)
+        for i, v in damage.items():
+            bad["model"]["history"][i] = v
+        a._set_fmu_state(bad)
+        assert "integrator history" in a.log_queue[-1].msg, a.log_queue[-1].msg
+        assert json.dumps(a._get_fmu_state()) == before
+    bad = json.loads(before)
+    bad["model"]["history"] = bad["model"]["history"][:-1]
+    a._set_fmu_state(bad)
+    assert "integrator history has" in a.log_queue[-1].msg
+    # the state itself continues exactly
+    y = []
+    for restore in (False, True):
+        if restore:
+            a._set_fmu_state(json.loads(before))
+        for k in range(5, 10):
+            assert a.do_step(k * 1e-3, 1e-3)
+        y.append(a.plant.y.copy())
+    np.testing.assert_array_equal(y[0], y[1])
+
+
+@needs_numba
+@pytest.mark.parametrize("integrator", [None, "RADAU5"])
+def test_a_fresh_fmus_first_step_in_a_new_process_is_fast(fmu_dir, integrator):
+    """``flexarm build`` compiles the kernels into the cache the FMU's own copy loads from: a
+    host's first fmi2DoStep loads machine code (without the cache it compiles, about 20 s)."""
+    from harness.build import build_plant
+
+    fmu = build_plant(2, 16, "second-order", fmu_dir)  # integrator auto: BDF5
+    cmd = [sys.executable, str(BENCH / "first_step.py"), str(fmu), "--json", "--steps", "20"]
+    if integrator:
+        cmd += ["--integrator", integrator]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env={**os.environ})
+    assert res.returncode == 0, res.stderr
+    r = json.loads(res.stdout.strip().splitlines()[-1])
+    assert r["first_step_s"] < 2.0, r
