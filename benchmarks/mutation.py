@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: name -> [(file, text, replacement)]; each text must occur exactly once in its file.
 MUTATIONS = {
     "Rayleigh damping x 2": [
-        ("fmu_src/model.py", "self.spring_c = np.repeat(p.c, N)", "self.spring_c = 2.0 * np.repeat(p.c, N)")],
+        ("fmu_src/model.py", "self.spring_c = p.spring_damping().ravel()", "self.spring_c = 2.0 * p.spring_damping().ravel()")],
     "Stribeck exponent exp(-|v/v_s|)": [
         ("fmu_src/friction.py", "return tau_C + (tau_S - tau_C) * np.exp(-(dtheta / v_s) ** 2)",
          "return tau_C + (tau_S - tau_C) * np.exp(-np.abs(dtheta / v_s))"),

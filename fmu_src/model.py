@@ -108,7 +108,7 @@ class ArmModel:
                     D[r, n + r - 1] = -1.0
         self.D = D
         self.spring_b = p.spring_stiffness().ravel()
-        self.spring_c = np.repeat(p.c, N)
+        self.spring_c = p.spring_damping().ravel()
         # Constant part of M_z: rotor inertias and payload inertia on psi_n.
         nz = self.n_q
         Mc = np.zeros((nz, nz))

@@ -175,6 +175,20 @@ class ArmParameters:
             b[:, 0] *= 2.0
         return b
 
+    def spring_damping(self) -> np.ndarray:
+        """Rayleigh damping ``c_ij`` (N m s) of every spring, shape (n_links, n_segments).
+
+        ``paper``: ``c[i]`` on every spring (paper eq. 11). ``second-order``: the root spring
+        gets ``2 c[i]``, as its stiffness gets ``2 EI/eta``: it stands for half a bar, and the
+        damping stays proportional to the stiffness spring by spring (with ``c`` scaled like
+        ``1/eta`` the chain is then one Kelvin-Voigt beam, and converges to it at second order;
+        a root spring with ``c`` alone would leave a first-order error in the damped motion).
+        """
+        c = np.repeat(self.c[:, None], self.n_segments, axis=1)
+        if self.discretization == "second-order":
+            c[:, 0] *= 2.0
+        return c
+
     def replace(self, **changes) -> "ArmParameters":
         """A validated copy with some fields changed."""
         return dataclasses.replace(self, **changes)

@@ -113,6 +113,25 @@ def observed_orders(n_segments, errors) -> np.ndarray:
     return np.log(e[:-1] / e[1:]) / np.log(n[1:] / n[:-1])
 
 
+def richardson(n_segments, values) -> dict:
+    """The limit of a quantity computed at segment counts that double, from its finest three.
+
+    ``values[k]`` at ``n_segments[k]`` (each twice the one before). With ``d_k = v_k+1 - v_k``,
+    the observed orders are ``log2(d_k / d_k+1)`` (one per triple), and the limit is
+    ``v_last + d_last / (2^p - 1)`` with ``p`` the finest order. Returns ``{"limit", "orders",
+    "errors"}`` (``errors``: each value's distance from the limit). Raises ``ValueError`` unless
+    the counts double and there are at least three."""
+    n, v = np.asarray(n_segments, float), np.asarray(values, float)
+    if n.size < 3 or not np.allclose(n[1:] / n[:-1], 2.0):
+        raise ValueError(f"richardson: the segment counts must double, at least three: {n_segments!r}")
+    d = np.diff(v)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        orders = np.log2(np.abs(d[:-1] / d[1:]))
+    p = orders[-1]
+    limit = v[-1] + d[-1] / (2.0 ** p - 1.0) if np.isfinite(p) and p > 0 else v[-1]
+    return {"limit": float(limit), "orders": orders, "errors": v - limit}
+
+
 def check_order(n_segments, errors, min_order: float, name: str, last: int = 2) -> Check:
     """The observed order over the ``last`` finest refinements is at least ``min_order``."""
     orders = observed_orders(n_segments, errors)

@@ -60,7 +60,8 @@ def chain_matrices(N: int, L: float, EI: float, m_link: float, c: float, m_paylo
     is ``m_link/N`` inside and ``m_link/(2N)`` at the tip, with the payload's mass; the payload's
     inertia turns with the last bar (``paper``) or with the tip frame ``Phi_N + w (Phi_N - Phi_N-1)``
     (``second-order``, ``2 Phi_1`` for one bar). Every spring is ``EI/eta`` except the root's
-    ``2 EI/eta`` in ``second-order``; every spring has the damping ``c``."""
+    ``2 EI/eta`` in ``second-order``; every spring has the damping ``c``, the root's ``2 c`` in
+    ``second-order``."""
     eta = L / N
     mass = np.full(N, m_link / N)
     mass[-1] = m_link / (2 * N) + m_payload
@@ -79,8 +80,11 @@ def chain_matrices(N: int, L: float, EI: float, m_link: float, c: float, m_paylo
     b = np.full(N, EI / eta)
     if discretization == "second-order":
         b[0] *= 2.0
+    cs = np.full(N, c)
+    if discretization == "second-order":
+        cs[0] *= 2.0
     K = D.T @ np.diag(b) @ D
-    C = D.T @ np.diag(np.full(N, c)) @ D
+    C = D.T @ np.diag(cs) @ D
     return M, K, C, D
 
 

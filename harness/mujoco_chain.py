@@ -10,7 +10,7 @@ used. The mapping (contract model, paper discretization):
   inside, ``m_link/(2N)`` at the tip);
 * the next hub is a child of the last bar at its far end (the stator rigid with the last bar,
   eq. 4), and the payload's mass and inertia ride on the last bar of the last link;
-* ``second-order``: the root spring is ``2 b``; the tip frame that turns with the extrapolated
+* ``second-order``: the root spring is ``2 b`` with the damping ``2 c``; the tip frame that turns with the extrapolated
   slope has no rigid body in MuJoCo, so the mapping is exact only without a body at the tip that
   turns with it: one link and ``J_payload = 0`` (:func:`exact_mapping`);
 * inputs: ``tau[i]`` and ``M[i,j]`` as generalized forces on their hinges, the tip force on the
@@ -64,7 +64,8 @@ def mjcf(n_links: int, n_segments: int, discretization: str = "paper", L=0.5, EI
                    f'<inertial pos="0 0 0" mass="{num(m_hub[i] + m_link[i] / (2 * N))}" diaginertia="{inertia(J_hub[i])}"/>')
         closing.append("</body>")
         for j in range(N):
-            k = 2 * b if (j == 0 and discretization == "second-order") else b
+            root = 2.0 if (j == 0 and discretization == "second-order") else 1.0
+            k = root * b
             mass = m_link[i] / N if j < N - 1 else m_link[i] / (2 * N)
             J = 0.0
             if i == n_links - 1 and j == N - 1:
@@ -72,7 +73,7 @@ def mjcf(n_links: int, n_segments: int, discretization: str = "paper", L=0.5, EI
                 J = J_payload
             bpos = "0 0 0" if j == 0 else f"{num(eta)} 0 0"
             out.append(f'<body name="bar_{i + 1}_{j + 1}" pos="{bpos}">'
-                       f'<joint name="phi_{i + 1}_{j + 1}" type="hinge" axis="0 0 1" stiffness="{num(k)}" damping="{num(c[i])}"/>'
+                       f'<joint name="phi_{i + 1}_{j + 1}" type="hinge" axis="0 0 1" stiffness="{num(k)}" damping="{num(root * c[i])}"/>'
                        f'<inertial pos="{num(eta)} 0 0" mass="{num(mass)}" diaginertia="{inertia(J)}"/>')
             closing.append("</body>")
     out += closing[::-1]

@@ -78,15 +78,24 @@ class _Progress:
                   file=sys.stderr, flush=True)
 
 
+#: The closed loop as the segments grow (the straight scenario, interface scheme at 1e-3 s).
+CLOSED_LOOP_SEGMENTS = (4, 8, 16, 32, 64)
+#: The quantities of that study with a continuum limit, and their units.
+CLOSED_LOOP_QUANTITIES = {"tip_deflection_m": ("elastic tip deflection of link 1", "m"),
+                          "root_moment_Nm": ("root bending moment of link 1", "N m"),
+                          "tip_error_m": ("tip tracking error of link 2", "m")}
+
+
 def _settings(quick: bool) -> dict:
     if quick:
         return dict(T_free=0.3, T_forced=0.5, T_scen={"straight": 0.3, "loop": 0.3}, T_energy=0.15,
                     gs_steps=(5e-5, 2.5e-5), j_steps=(2.5e-5, 1.25e-5), T_po=0.005,
-                    po_gs=(4e-5, 2e-5), po_j=(5e-6, 2.5e-6), Ns=(2, 4, 8, 16, 32, 64), T_fmu_free=0.3)
+                    po_gs=(4e-5, 2e-5), po_j=(5e-6, 2.5e-6), Ns=(2, 4, 8, 16, 32, 64), T_fmu_free=0.3,
+                    cl_Ns=None)
     return dict(T_free=1.0, T_forced=2.0, T_scen={"straight": 2.0, "loop": 4.0}, T_energy=0.4,
                 gs_steps=(5e-5, 2.5e-5, 1.25e-5), j_steps=(2.5e-5, 1.25e-5, 6.25e-6), T_po=0.03,
                 po_gs=(8e-5, 4e-5, 2e-5, 1e-5, 5e-6), po_j=(2e-5, 1e-5, 5e-6, 2.5e-6, 1.25e-6),
-                Ns=(2, 4, 8, 16, 32, 64, 128), T_fmu_free=1.0)
+                Ns=(2, 4, 8, 16, 32, 64, 128), T_fmu_free=1.0, cl_Ns=CLOSED_LOOP_SEGMENTS)
 
 
 def run_section(checks: list, title: str, fn, *args):
@@ -112,7 +121,7 @@ def run_verification(out_dir="verification", quick: bool = False, progress: bool
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     S = _settings(quick)
-    say = _Progress(progress, 11)
+    say = _Progress(progress, 12 if S["cl_Ns"] else 11)
     checks, figures, studies = [], {}, {}
 
     say("building the FMUs (2x4 system, 1x8 plant)")
@@ -149,6 +158,13 @@ def run_verification(out_dir="verification", quick: bool = False, progress: bool
             for h in steps:
                 futures[("scheme", name, scheme, h)] = pool.submit(
                     jobs.run_scheme, name, scheme, h, S["T_scen"][name], str(fmu_dir / f"{name}_{scheme}_{h:g}"))
+
+    if S["cl_Ns"]:
+        for disc in ("second-order", "paper"):
+            for N in S["cl_Ns"]:
+                futures[("closed-loop", disc, N)] = pool.submit(
+                    jobs.closed_loop_quantities, "straight", N, disc, S["T_scen"]["straight"], 1e-3, 1e-8,
+                    str(out / "closed_loop" / f"{disc}_{N}"))
 
     def section(title, fn, *args):
         return run_section(checks, title, fn, *args)
@@ -206,6 +222,13 @@ def run_verification(out_dir="verification", quick: bool = False, progress: bool
         # ---- 7. coupling schemes at large communication steps
         say("coupling schemes at 1e-4 to 1e-1 s against the monolithic reference")
         study("schemes", "coupling schemes at large steps", _schemes, futures, S, checks)
+
+        # ---- 9. the closed loop as the segments grow
+        if S["cl_Ns"]:
+            say("the closed loop as the segments grow (straight, N = "
+                + ", ".join(str(N) for N in S["cl_Ns"]) + ")")
+            study("closed_loop_convergence", "closed loop as the segments grow", _closed_loop_convergence,
+                  futures, S, checks, figure="figure", figure_name="closed_loop_convergence")
 
         # ---- 4b. passivity observer scans
         say("passivity observer: largest passive communication step")
@@ -685,7 +708,7 @@ def _schemes(futures, S, checks):
 
 
 def _schemes_html(study) -> str:
-    """Issue 6's table: per scheme the largest passive step, the error and the wall time per step."""
+    """Per scheme the largest passive step, the error and the wall time per step."""
     head = ("<tr><th>scheme</th><th>largest passive step (s)</th><th>scenario</th><th>step (s)</th><th>result</th>"
             "<th>max |phi_11| error</th><th>max tip distance (m)</th><th>coupling energy / crossed</th>"
             "<th>min observer (J)</th><th>wall (s)</th><th>x faster than real time</th></tr>")
@@ -701,6 +724,75 @@ def _schemes_html(study) -> str:
                    f"<td>{r['tip_distance_m']:.2e}</td><td>{r['coupling_energy_over_crossed']:.2e}</td>"
                    f"<td>{r['min_passivity_observer_J']:.3g}</td><td>{r['wall_s']:.2f}</td><td>{speed:.2f}</td></tr>")
     return f"<h2>coupling schemes against the monolithic reference</h2><table>{head}{''.join(out)}</table>"
+
+
+def _closed_loop_html(study) -> str:
+    """Per quantity and discretization: the values at each N, their distance from the limit, the orders."""
+    Ns = study["n_segments"]
+    head = "<tr><th>quantity</th><th>discretization</th>" + "".join(f"<th>N = {N}</th>" for N in Ns) + \
+           "<th>limit</th><th>observed orders</th></tr>"
+    out = []
+    for key, entry in study["quantities"].items():
+        label, unit = CLOSED_LOOP_QUANTITIES[key]
+        for disc, e in entry.items():
+            cells = "".join(f"<td>{v:.6g} ({r:+.1e})</td>" for v, r in zip(e["values"], e["relative_error_to_limit"]))
+            out.append(f"<tr><td>{html.escape(label)} ({unit})</td><td>{disc}</td>{cells}"
+                       f"<td>{e['limit']:.6g}</td><td>{', '.join(f'{o:.2f}' for o in e['orders'])}</td></tr>")
+    return ("<h2>the closed loop as the segments grow</h2><p>Straight scenario, interface-gauss-seidel at "
+            "1e-3 s, plant tolerance 1e-8; the Rayleigh damping of each spring scaled as one Kelvin-Voigt "
+            "beam's (the paper's c times N/4). Each value with its relative distance from the limit "
+            "extrapolated from the second-order chain.</p>"
+            f"<table>{head}{''.join(out)}</table>")
+
+
+def _closed_loop_convergence(futures, S, checks):
+    """The straight scenario with N bars per link, both discretizations: each quantity's observed
+    order and its distance from the limit extrapolated from the second-order chain (Richardson,
+    N = 16, 32, 64); the paper's discretization is reported against that limit."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    Ns = S["cl_Ns"]
+    runs = {(disc, N): futures[("closed-loop", disc, N)].result() for disc in ("second-order", "paper") for N in Ns}
+    failed = [f"{d} N = {N}: {r['status']}" for (d, N), r in runs.items() if r["status"] != "ok"]
+    checks.append(ck.Check("closed loop as the segments grow: every run completes (straight, interface-gauss-seidel, 1e-3 s)",
+                           not failed, float(len(failed)), 0.0, "runs", "; ".join(failed) or
+                           f"{len(runs)} runs; wall " + ", ".join(f"{runs[('second-order', N)]['wall_s']:.1f}"
+                                                                  for N in Ns) + " s (second-order)"))
+    table = {"n_segments": list(Ns), "quantities": {}}
+    fig, axes = plt.subplots(1, len(CLOSED_LOOP_QUANTITIES), figsize=(4.2 * len(CLOSED_LOOP_QUANTITIES), 3.4))
+    for ax, (key, (label, unit)) in zip(axes, CLOSED_LOOP_QUANTITIES.items()):
+        entry = {}
+        for disc in ("second-order", "paper"):
+            values = [runs[(disc, N)][key] for N in Ns]
+            r = ck.richardson(Ns, values)
+            entry[disc] = {"values": values, "orders": r["orders"].tolist(), "limit": r["limit"]}
+        limit = entry["second-order"]["limit"]
+        order = float(entry["second-order"]["orders"][-1])
+        paper = entry["paper"]["values"]
+        # The check is on the second-order chain; the paper's discretization is reported against
+        # its limit (its values need not be in their asymptotic range yet).
+        checks.append(ck.Check(
+            f"closed loop, second-order: {label}, observed order (N = {Ns[-3]}, {Ns[-2]}, {Ns[-1]})",
+            bool(order >= 1.5), order, 1.5, "1",
+            "orders " + ", ".join(f"{o:.2f}" for o in entry["second-order"]["orders"]) + "; values "
+            + ", ".join(f"{v:.6g}" for v in entry["second-order"]["values"]) + f" {unit}; limit {limit:.6g} {unit}; "
+            f"paper's discretization at N = {Ns[0]}: {paper[0] / limit - 1:+.2%} from the limit, at N = {Ns[-1]}: "
+            f"{paper[-1] / limit - 1:+.2%}"))
+        for disc, style in (("second-order", "o-"), ("paper", "s--")):
+            err = np.abs(np.asarray(entry[disc]["values"]) - limit) / abs(limit)
+            ax.loglog(Ns, np.maximum(err, 1e-16), style, label=disc)
+            entry[disc]["relative_error_to_limit"] = err.tolist()
+        ax.set_xlabel("bars per link N")
+        ax.set_title(label, fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+        table["quantities"][key] = entry
+    axes[0].set_ylabel("|value - limit| / |limit|")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    table["figure"] = _png(fig)
+    return table
 
 
 def _passivity_scan(futures, checks):
@@ -836,6 +928,8 @@ def _html(summary, figures, quick):
     verdict = "all checks passed" if summary["passed"] else "SOME CHECKS FAILED"
     studies = html.escape(json.dumps(summary.get("studies", {}), indent=1))
     schemes = _schemes_html(summary["studies"]["schemes"]) if "schemes" in summary.get("studies", {}) else ""
+    if "closed_loop_convergence" in summary.get("studies", {}):
+        schemes += _closed_loop_html(summary["studies"]["closed_loop_convergence"])
     return f"""<!DOCTYPE html><html><head><meta charset="utf-8"><title>flexarm verification</title>
 <style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:4px 8px;text-align:left}}pre{{background:#f6f8fa;padding:1em}}</style></head><body>

@@ -77,3 +77,53 @@ def run_scheme(name, scheme, step, stop_time, build_dir):
     out = run_cosim(str(ssp), stop_time, step, base, None, max(step, 1e-3), True, sc.Kc)
     out["scheme"] = scheme
     return out
+
+
+def closed_loop_quantities(name, n_segments, discretization, stop_time, step, tolerance, out_dir,
+                           beam_damping=True):
+    """One paper scenario through the FMUs with the interface scheme (Gauss-Seidel) at ``step``
+    (s) and plant ``tolerance``, ``n_segments`` bars per link: the quantities that have a
+    continuum limit, as the largest over the run.
+
+    Returns ``{"N", "discretization", "tip_deflection_m"`` (link 1's tip from where a rigid
+    link at the hub's angle would put it), ``"root_moment_Nm"`` (the moment in link 1's root
+    spring, ``b_11 sin phi_11``), ``"tip_error_m"`` (link 2's tip from its desired position),
+    ``"max_abs_phi_11_deg"``, ``"wall_s"``, ``"status"}``.
+
+    ``beam_damping``: the Rayleigh damping per spring is the paper's (for its 4 bars) times
+    ``N / 4``, the bar chain of one Kelvin-Voigt beam (a spring stands for a bar of length
+    ``l = L / N``: ``b = EI / l`` and ``c = eta I / l``); with the paper's ``c`` on every
+    spring whatever N, the beam's damping grows with N and there is no continuum limit."""
+    from pathlib import Path
+
+    from fmu_src.model import ArmModel
+    from harness.master import read_results
+    from harness.scenarios import make_scenario, run_scenario
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    extra = {}
+    if beam_damping:
+        extra["c"] = list(make_scenario(name).arm_parameters().c * n_segments / 4.0)
+    try:
+        run_scenario(name, out, step=step, coupling="interface-gauss-seidel", n_segments=n_segments,
+                     discretization=discretization, stop_time=stop_time, tolerance=tolerance,
+                     output_interval=max(step, 1e-3), figures=False, **extra)
+        status = "ok"
+    except CoSimulationError as exc:
+        status = str(exc)
+    r = read_results(out / "results.csv")
+    sc = make_scenario(name, n_segments=n_segments, discretization=discretization, **extra)
+    p = sc.arm_parameters()
+    b11 = float(ArmModel(p).spring_b[0])
+    th = r["plant.theta[1]"]
+    rigid = np.column_stack([p.L[0] * np.cos(th), p.L[0] * np.sin(th)])
+    tip1 = np.column_stack([r["plant.x_tip[1]"], r["plant.y_tip[1]"]])
+    tip2 = np.column_stack([r["plant.x_tip[2]"], r["plant.y_tip[2]"]])
+    des2 = np.column_stack([r["controller.x_des[2]"], r["controller.y_des[2]"]])
+    return {"N": int(n_segments), "discretization": discretization, "status": status,
+            "tip_deflection_m": float(np.max(np.linalg.norm(tip1 - rigid, axis=1))),
+            "root_moment_Nm": float(np.max(np.abs(b11 * np.sin(r["plant.phi[1,1]"])))),
+            "tip_error_m": float(np.max(np.linalg.norm(tip2 - des2, axis=1))),
+            "max_abs_phi_11_deg": float(np.degrees(np.max(np.abs(r["plant.phi[1,1]"])))),
+            "wall_s": time.perf_counter() - t0, "stop_time": float(r["time"][-1])}

@@ -132,3 +132,18 @@ def test_a_section_that_raises_becomes_a_failed_check_and_the_rest_goes_on():
     c = checks[0].to_dict()
     assert c["name"] == "controller passivity: ran to completion" and c["passed"] is False
     assert c["detail"] == "RuntimeError: closed-loop integration diverged at t = 0.0017 s"
+
+
+def test_richardson_finds_the_order_and_the_limit_of_a_known_sequence():
+    N = np.array([4, 8, 16, 32, 64])
+    second = 1.5 + 0.3 / N ** 2 + 0.05 / N ** 3
+    r = ck.richardson(N, second)
+    assert r["orders"][-1] == pytest.approx(2.0, abs=0.05)
+    assert r["limit"] == pytest.approx(1.5, abs=1e-6)
+    assert abs(r["errors"][-1]) < 1e-4
+    # a first-order sequence reads as first order (what the closed-loop check refuses below 1.5) ...
+    first = ck.richardson(N, 1.5 + 0.3 / N)
+    assert first["orders"][-1] == pytest.approx(1.0, abs=1e-9) and first["limit"] == pytest.approx(1.5, abs=1e-12)
+    # ... and counts that do not double are refused
+    with pytest.raises(ValueError, match="must double"):
+        ck.richardson([4, 8, 12], [1.0, 2.0, 3.0])
