@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .fmu_instance import FMUError, FMUInstance
-from .ssp import read_ssp
+from .ssp import SystemDescription, read_ssp
 
 COUPLINGS = ("jacobi", "gauss-seidel")
 
@@ -173,8 +173,9 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
 
     Parameters
     ----------
-    ssp : str or Path
-        SSP 1.0 file.
+    ssp : str, Path or harness.ssp.SystemDescription
+        SSP 1.0 file, or a system already read (:func:`harness.ssp.read_ssp`), whose FMUs are
+        then extracted once into ``work_dir`` and reused by later runs given the same folder.
     stop_time : float
         End time (s).
     step : float
@@ -192,7 +193,8 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
         ``monitor(t, row)`` with ``row`` a dict of the recorded values at each
         recording point; a returned string stops the run as unstable with that reason.
     work_dir : str or Path, optional
-        Where the SSP and the FMUs are extracted (a temporary folder if omitted).
+        Where the SSP and the FMUs are extracted (a temporary folder if omitted). An FMU
+        already extracted there (``work_dir/<component>``) is used as it is.
     timings : dict, optional
         If given, filled with wall times (s): ``"doStep <component>"`` per FMU,
         ``"exchange"`` (getReal/setReal of the connections), ``"record"``, and
@@ -212,7 +214,7 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
         tmp = tempfile.TemporaryDirectory(prefix="flexarm_master_")
         work_dir = tmp.name
     work_dir = Path(work_dir)
-    system = read_ssp(ssp, work_dir / "ssp")
+    system = ssp if isinstance(ssp, SystemDescription) else read_ssp(ssp, work_dir / "ssp")
     t0 = float(system.start_time or 0.0)
     if not (math.isfinite(stop_time) and stop_time > t0):
         raise ValueError(f"invalid stop_time = {stop_time!r}: must be finite and > start time {t0:g} s")

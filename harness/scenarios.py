@@ -238,21 +238,62 @@ def summarize(result, scenario: Scenario, run_time: float, extra: dict | None = 
     created = ck.coupling_energy(r)
     s["coupling_energy_J"] = float(created[-1])
     s["max_abs_coupling_energy_J"] = float(np.abs(created).max())
+    # the passivity observer of the co-simulated system (the controller's own account, as for a
+    # moving reference): its minimum (J) and the verdict of harness.checks.check_cosim_passivity
+    s["passivity_min_J"] = float(np.min(ck.passivity_observer(r)))
+    s["passive"] = bool(ck.check_cosim_passivity(r).passed)
     if extra:
         s.update(extra)
     return s
 
 
+class PreparedSystems:
+    """The closed-loop systems of one process, built and extracted once and reused run after run.
+
+    For each topology and coupling kind (``torque``, ``interface``), the first :meth:`get`
+    builds both FMUs and the system with the FMUs' default parameters into ``folder`` and
+    extracts it there; later runs pass their parameters as start values
+    (:func:`harness.master.cosimulate` ``parameters``) and instantiate the extracted FMUs again.
+    The values set are the same, in the same order, as through a system built with them, so
+    the results are the same. ``folder`` must belong to this process alone.
+    """
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+        self._systems: dict = {}
+        #: wall time (s) spent building and extracting, per (topology tag, kind)
+        self.prepare_s: dict = {}
+
+    def get(self, n_segments: int, discretization: str, kind: str):
+        """``(system, work_dir, paths)``: the read system, the folder its FMUs are extracted
+        into, and the built files (:func:`harness.build.build_system`)."""
+        from harness.build import build_system, topology_tag
+        from harness.ssp import read_ssp
+
+        key = (topology_tag(2, n_segments, discretization), kind)
+        if key not in self._systems:
+            t0 = time.perf_counter()
+            paths = build_system(2, n_segments, discretization, self.folder / "fmus", reuse=True, kind=kind)
+            root = self.folder / f"{key[0]}_{kind}"
+            system = read_ssp(paths["ssp"], root / "ssp")
+            self._systems[key] = (system, root / "instances", paths)
+            self.prepare_s[key] = time.perf_counter() - t0
+        return self._systems[key]
+
+
 def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str = "gauss-seidel",
                  output_interval: float | None = None, engine: str = "fmpy",
-                 build_dir=None, progress=False, figures: bool = True, **overrides) -> dict:
+                 build_dir=None, progress=False, figures: bool = True,
+                 systems: PreparedSystems | None = None, **overrides) -> dict:
     """Run a paper scenario and write ``results.csv``, ``summary.json`` and the figures into ``out_dir``.
 
     ``engine`` is ``"fmpy"`` (the project's master on the FMUs), ``"libcosim"``
     (the same ``.ssp`` in DNV's libcosim, Jacobi coupling) or ``"reference"`` (the
     monolithic ODE, no FMI); both co-simulation engines stop an unstable run with the
     same :func:`energy_monitor`. ``output_interval`` (s) defaults to
-    :func:`output_interval_for` the step. ``overrides`` go to :func:`make_scenario`.
+    :func:`output_interval_for` the step. ``systems`` (engine ``"fmpy"``): take the FMUs and
+    the system from this :class:`PreparedSystems` instead of building them into ``build_dir``
+    (many runs in one process). ``overrides`` go to :func:`make_scenario`.
     Returns the summary. Raises :class:`harness.master.CoSimulationError` (with the
     results kept on disk) when the run fails, goes unstable or is interrupted;
     ``summary.json`` then records the failure.
@@ -277,9 +318,14 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
         if coupling not in SCHEMES:
             raise ParameterError("coupling", coupling, f"must be one of {', '.join(SCHEMES)}")
         kind, base = SCHEMES[coupling]
-        paths = build_system(2, sc.n_segments, sc.discretization, build_dir, reuse=True,
-                             plant_parameters=params["plant"], controller_parameters=params["controller"],
-                             stop_time=sc.stop_time, kind=kind)
+        if systems is not None and engine == "fmpy":
+            system, work_dir, paths = systems.get(sc.n_segments, sc.discretization, kind)
+            ssp, start_values = system, params
+        else:
+            paths = build_system(2, sc.n_segments, sc.discretization, build_dir, reuse=True,
+                                 plant_parameters=params["plant"], controller_parameters=params["controller"],
+                                 stop_time=sc.stop_time, kind=kind)
+            ssp, start_values, work_dir = paths["ssp"], None, None
         if engine == "libcosim":
             base = "jacobi"  # libcosim's fixed-step algorithm
             coupling = "jacobi" if kind == "torque" else "interface-jacobi"
@@ -291,9 +337,9 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
                 result = cosimulate_libcosim(paths["ssp"], sc.stop_time, step, output_interval=output_interval,
                                              csv_path=csv_path, progress=progress, monitor=energy_monitor(Kc=sc.Kc))
             else:
-                result = cosimulate(paths["ssp"], sc.stop_time, step, coupling=base,
+                result = cosimulate(ssp, sc.stop_time, step, coupling=base, parameters=start_values,
                                     output_interval=output_interval, csv_path=csv_path,
-                                    progress=progress, monitor=energy_monitor(Kc=sc.Kc))
+                                    progress=progress, monitor=energy_monitor(Kc=sc.Kc), work_dir=work_dir)
         except CoSimulationError as exc:
             summary = {"scenario": sc.name, "failed": True, "interrupted": isinstance(exc, CoSimulationInterrupted),
                        "error": str(exc), "failed_at_s": exc.time, "results": str(csv_path),
