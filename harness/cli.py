@@ -7,6 +7,7 @@ reported as one line, ``flexarm: error: ...``, never as a Python traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import warnings
@@ -97,6 +98,29 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    from harness.sweep import load_spec, run_sweep
+
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: must be >= 1")
+    if args.workers is not None and args.scheduler:
+        raise UsageError("--workers is for the local cluster; with --scheduler the cluster's workers run the sweep")
+    spec = load_spec(args.spec)  # the whole spec is checked before anything runs
+    out = _output_folder(args.out)
+    try:
+        stats = run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers or os.cpu_count() or 1,
+                          keep_runs=args.keep_runs, progress=not args.quiet)
+    except KeyboardInterrupt:
+        print(f"flexarm: interrupted; the runs that finished are in {out / 'runs.csv'} (the same command "
+              "resumes)", file=sys.stderr)
+        return 130
+    c = stats["counts"]
+    print(f"sweep: ran {stats['ran']} of {stats['total']} runs ({stats['done_before']} recorded before); "
+          f"{c['ok']} ok, {c['unstable']} unstable, {c['failed']} failed, {c['timeout']} timeout; "
+          f"results in {out / 'runs.csv'}")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="flexarm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -141,6 +165,21 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="results", help="output folder (default ./results)")
     s.add_argument("--quiet", action="store_true", help="no progress display")
     s.set_defaults(func=_cmd_simulate)
+
+    w = sub.add_parser("sweep", help="run a parameter sweep of a scenario on Dask (a local cluster by default)",
+                       description="Run every run of SPEC.toml (scenario, [fixed], [grid] lists, [sample] ranges) "
+                                   "on Dask and write DIR/runs.csv, one row per run, as runs finish; the same "
+                                   "command again resumes. See the README, section 'Parameter sweeps'.")
+    w.add_argument("spec", metavar="SPEC.toml", help="the sweep (TOML)")
+    w.add_argument("--out", required=True, metavar="DIR", help="output folder (runs.csv, figures)")
+    w.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: a local cluster)")
+    w.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="worker processes of the local cluster (default: the cores)")
+    w.add_argument("--keep-runs", action="store_true", help="keep each run's results.csv and summary.json "
+                                                            "in DIR/runs/<run>/")
+    w.add_argument("--quiet", action="store_true", help="no progress display")
+    w.set_defaults(func=_cmd_sweep)
 
     v = sub.add_parser("verify", help="run the verification checks and write the report")
     v.add_argument("--out", default="verification", help="output folder (default ./verification)")

@@ -1,0 +1,1021 @@
+"""Parameter sweeps of the paper's scenarios on Dask: ``flexarm sweep SPEC.toml --out DIR``.
+
+A sweep is a TOML file (read with :mod:`tomllib`)::
+
+    scenario = "straight"            # or "loop"
+    timeout = 600                    # s per run (optional, default 600)
+
+    [fixed]                          # any `flexarm simulate` option (``_`` for ``-``) or plant parameter
+    coupling = "interface-gauss-seidel"
+    step = 1e-2                      # s
+    m_payload = 0.2                  # kg
+
+    [grid]                           # lists: every combination (full factorial)
+    Kc = [1e5, 4e5]                  # N/m
+    Cc = [0.0, 1e3]                  # N s/m
+
+    [sample]                         # ranges: n points of a Latin hypercube (scipy.stats.qmc), seeded
+    n = 8
+    seed = 1
+    EI = [5.0, 8.0]                  # [low, high], or {min = 5.0, max = 8.0, log = true}
+
+The runs are every combination of the ``[grid]`` lists, each with every ``[sample]`` point.
+:func:`load_spec` checks all of it, and every run's settings with the checks of ``flexarm
+simulate`` (:func:`harness.scenarios.make_scenario`), before anything runs: a bad spec is one
+:class:`SpecError` line naming the table, the key and the value.
+
+:func:`run_sweep` sends the runs to a Dask cluster (a local one of worker processes, one thread
+each, by default) and appends one row per run to ``DIR/runs.csv`` as runs finish (:data:`METRICS`,
+:data:`EXTRA_COLUMNS`); a second call with the same spec and ``DIR`` runs only what is missing.
+On a worker every run goes to a guarded child process (:class:`GuardedRunner`), which builds and
+extracts each system once (:class:`harness.scenarios.PreparedSystems`) and runs
+:func:`harness.scenarios.run_scenario`, exactly as ``flexarm simulate`` does; a run that kills
+that process (a crash in an FMU) is recorded as ``failed``, one that outlasts ``timeout`` as
+``timeout``, and the next run gets a new process. Then :func:`sweep_figures` draws heat maps of
+the metrics and, when ``step`` and ``Kc`` vary, the stability map.
+
+Test hook: the environment variable ``FLEXARM_SWEEP_FAULT``, JSON such as
+``{"abort": {"Kc": 3e5}, "hang": {"Kc": 5e5}}``, makes the child process of every run whose
+settings contain those values call :func:`os.abort` (a real crash) or hang.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import itertools
+import json
+import math
+import os
+import pickle
+import select
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fmu_src.parameters import DISCRETIZATIONS, LINK_PARAMETERS, SCALAR_PARAMETERS, ParameterError
+
+
+class SpecError(ValueError):
+    """A sweep spec that cannot be run; the message is one line naming the key and the value."""
+
+
+#: The `flexarm simulate` options a spec may set, with their kind: a number, an integer, or one
+#: of a few strings. Plant parameters (:data:`fmu_src.parameters.LINK_PARAMETERS`,
+#: ``SCALAR_PARAMETERS``) are numbers, per-link ones also a list with a value per link.
+OPTIONS = {"coupling": "choice", "step": "number", "stop_time": "number", "output_interval": "number",
+           "segments": "integer", "discretization": "choice", "Kc": "number", "Cc": "number",
+           "T_task": "number", "elbow": "integer"}
+#: Top-level keys of a spec.
+TOP_KEYS = ("scenario", "timeout", "fixed", "grid", "sample")
+#: Default time limit of one run (s).
+DEFAULT_TIMEOUT = 600.0
+#: The metrics of each run in ``runs.csv``, from the run's summary (:func:`harness.scenarios.summarize`).
+METRICS = ("max_abs_phi_11_deg", "max_tip_error_m", "coupling_energy_J", "passivity_min_J", "run_time_s")
+#: More columns: whether the passivity observer stayed >= 0 (``check_cosim_passivity``), and the
+#: last time recorded (s; below ``stop_time`` for a run that was stopped).
+EXTRA_COLUMNS = ("passive", "end_time_s")
+STATUSES = ("ok", "unstable", "failed", "timeout")
+FAULT_ENV = "FLEXARM_SWEEP_FAULT"
+
+
+# ------------------------------------------------------------------ the spec
+@dataclass
+class SweepSpec:
+    """A checked sweep.
+
+    Attributes
+    ----------
+    scenario : str
+        ``straight`` or ``loop``.
+    fixed : dict
+        Settings common to every run (option or plant parameter name -> value).
+    varied : list of str
+        The names that vary, in the spec's order (``[grid]`` first, then ``[sample]``).
+    runs : list of dict
+        Each run's varied values (name -> value).
+    timeout : float
+        Time limit of one run (s).
+    """
+
+    scenario: str
+    fixed: dict
+    varied: list
+    runs: list
+    timeout: float = DEFAULT_TIMEOUT
+    source: str = field(default="", repr=False)
+
+    def settings(self, run: dict) -> dict:
+        """All settings of one run: ``fixed`` and the run's varied values."""
+        return {**self.fixed, **run}
+
+    def key(self, run: dict) -> str:
+        """The run's identity (12 hex digits): a hash of the scenario and all its settings."""
+        return run_key(self.scenario, self.settings(run))
+
+
+def _canonical(value):
+    if isinstance(value, (list, tuple)):
+        return [_canonical(v) for v in value]
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def run_key(scenario: str, settings: dict) -> str:
+    """12 hex digits identifying a run: the same settings give the same key (``4e5`` = ``400000``)."""
+    text = json.dumps({"scenario": scenario, **{k: _canonical(v) for k, v in settings.items()}}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _fmt(value) -> str:
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    if isinstance(value, str):
+        return repr(value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _check_value(table: str, name: str, value) -> None:
+    """The type of one setting: numbers for numbers, strings for choices (the range is checked
+    by :func:`check_run`)."""
+    kind = OPTIONS.get(name, "plant")
+    where = f"[{table}] {name} = {_fmt(value)}"
+    if kind == "choice":
+        if not isinstance(value, str):
+            raise SpecError(f"{where}: must be a string")
+    elif kind == "integer":
+        if not (_is_number(value) and float(value).is_integer()):
+            raise SpecError(f"{where}: must be an integer")
+    elif kind == "number" or name in SCALAR_PARAMETERS:
+        if not _is_number(value):
+            raise SpecError(f"{where}: must be a number")
+    elif not (_is_number(value) or (isinstance(value, list) and value and all(_is_number(v) for v in value))):
+        raise SpecError(f"{where}: must be a number or a list of numbers (one per link)")
+
+
+def _check_name(table: str, name: str) -> None:
+    if name not in OPTIONS and name not in LINK_PARAMETERS and name not in SCALAR_PARAMETERS:
+        raise SpecError(f"[{table}] unknown key {name!r}: not a flexarm simulate option "
+                        f"({', '.join(OPTIONS)}) or plant parameter ({', '.join([*LINK_PARAMETERS, *SCALAR_PARAMETERS])})")
+
+
+def scenario_arguments(settings: dict) -> dict:
+    """The keyword arguments of :func:`harness.scenarios.run_scenario` for a run's settings."""
+    kw = {}
+    for name, value in settings.items():
+        if name == "segments":
+            kw["n_segments"] = int(value)
+        elif name == "elbow":
+            kw["elbow"] = int(value)
+        elif isinstance(value, list):
+            kw[name] = [float(v) for v in value]
+        elif _is_number(value):
+            kw[name] = float(value)
+        else:
+            kw[name] = value
+    return kw
+
+
+def check_run(scenario: str, settings: dict) -> None:
+    """Refuse a run's settings that ``flexarm simulate`` would refuse, before anything runs:
+    :class:`fmu_src.parameters.ParameterError` (or ``ValueError``) naming the parameter and value."""
+    from harness.master import _grid_count
+    from harness.scenarios import DEFAULT_STEP, SCHEMES, make_scenario, output_interval_for
+
+    kw = scenario_arguments(settings)
+    step = kw.pop("step", None)
+    coupling = kw.pop("coupling", "gauss-seidel")
+    interval = kw.pop("output_interval", None)
+    if coupling not in SCHEMES:
+        raise ParameterError("coupling", coupling, f"must be one of {', '.join(SCHEMES)}")
+    if kw.get("discretization", "paper") not in DISCRETIZATIONS:
+        raise ParameterError("discretization", kw["discretization"], f"must be one of {', '.join(DISCRETIZATIONS)}")
+    if kw.get("elbow", -1) not in (1, -1):
+        raise ParameterError("elbow", kw["elbow"], "must be 1 or -1")
+    sc = make_scenario(scenario, **kw)
+    step = DEFAULT_STEP if step is None else step
+    default_interval = output_interval_for(step)  # checks the step
+    if interval is not None and not (math.isfinite(interval) and interval > 0):
+        raise ParameterError("output_interval", interval, "must be > 0 and finite")
+    _grid_count(sc.stop_time, step, "stop_time")
+    _grid_count(default_interval if interval is None else interval, step, "output_interval")
+
+
+def _sample_points(table: dict, scenario: str, fixed: dict, grid_names) -> tuple[list, list]:
+    """``(names, points)`` of the ``[sample]`` table: a seeded Latin hypercube of ``n`` points."""
+    import numpy as np
+    from scipy.stats import qmc
+
+    table = dict(table)
+    n = table.pop("n", None)
+    seed = table.pop("seed", 0)
+    if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
+        raise SpecError(f"[sample] n = {_fmt(n) if n is not None else '(missing)'}: must be an integer >= 1 "
+                        "(the number of points)")
+    if not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):
+        raise SpecError(f"[sample] seed = {_fmt(seed)}: must be an integer >= 0")
+    if not table:
+        raise SpecError("[sample] has no ranges: give at least one, e.g. Kc = [1e5, 1e6]")
+    names, lows, highs, logs = [], [], [], []
+    for name, rng in table.items():
+        _check_name("sample", name)
+        if name in fixed or name in grid_names:
+            raise SpecError(f"[sample] {name}: also in [{'fixed' if name in fixed else 'grid'}]; give it once")
+        if OPTIONS.get(name, "number") != "number" and not (name in LINK_PARAMETERS or name in SCALAR_PARAMETERS):
+            raise SpecError(f"[sample] {name} = {_fmt(rng)}: only numbers can be sampled; put {name} in [grid]")
+        log = False
+        if isinstance(rng, dict):
+            extra = set(rng) - {"min", "max", "log"}
+            if extra or "min" not in rng or "max" not in rng:
+                raise SpecError(f"[sample] {name} = {rng}: a range is [low, high] or {{min = ..., max = ..., log = true}}")
+            low, high, log = rng["min"], rng["max"], rng.get("log", False)
+            if not isinstance(log, bool):
+                raise SpecError(f"[sample] {name}.log = {_fmt(log)}: must be true or false")
+        elif isinstance(rng, list) and len(rng) == 2:
+            low, high = rng
+        else:
+            raise SpecError(f"[sample] {name} = {_fmt(rng)}: a range is [low, high] or {{min = ..., max = ..., log = true}}")
+        if not (_is_number(low) and _is_number(high) and math.isfinite(low) and math.isfinite(high) and low < high):
+            raise SpecError(f"[sample] {name} = [{_fmt(low)}, {_fmt(high)}]: must be two finite numbers, low < high")
+        if log and low <= 0:
+            raise SpecError(f"[sample] {name} = [{_fmt(low)}, {_fmt(high)}]: a log range must be > 0")
+        for v in (low, high):
+            try:
+                check_run(scenario, {**fixed, name: v})
+            except (ParameterError, ValueError) as exc:
+                raise SpecError(f"[sample] {exc}") from None
+        names.append(name)
+        lows.append(math.log(low) if log else float(low))
+        highs.append(math.log(high) if log else float(high))
+        logs.append(log)
+    try:
+        engine = qmc.LatinHypercube(d=len(names), rng=seed)
+    except TypeError:  # scipy < 1.15
+        engine = qmc.LatinHypercube(d=len(names), seed=seed)
+    u = qmc.scale(engine.random(n), lows, highs)
+    points = [{name: float(math.exp(x) if lg else x) for name, x, lg in zip(names, row, logs)} for row in np.atleast_2d(u)]
+    return names, points
+
+
+def parse_spec(text: str, label: str = "spec") -> SweepSpec:
+    """Check a sweep spec given as TOML text; :class:`SpecError` (``label: ...``, one line) if it is bad."""
+    try:
+        return _parse_spec(text)
+    except SpecError as exc:
+        raise SpecError(f"{label}: {exc}") from None
+
+
+def _parse_spec(text: str) -> SweepSpec:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"not valid TOML: {exc}") from None
+    for k in data:
+        if k not in TOP_KEYS:
+            raise SpecError(f"unknown key {k!r} (a spec has {', '.join(TOP_KEYS)})")
+    from harness.scenarios import SCENARIOS
+
+    scenario = data.get("scenario")
+    if scenario not in SCENARIOS:
+        raise SpecError(f"scenario = {_fmt(scenario) if scenario is not None else '(missing)'}: "
+                        f"must be one of {', '.join(SCENARIOS)}")
+    timeout = data.get("timeout", DEFAULT_TIMEOUT)
+    if not (_is_number(timeout) and math.isfinite(timeout) and timeout > 0):
+        raise SpecError(f"timeout = {_fmt(timeout)}: must be a number of seconds > 0")
+    tables = {}
+    for t in ("fixed", "grid", "sample"):
+        tables[t] = data.get(t, {})
+        if not isinstance(tables[t], dict):
+            raise SpecError(f"{t} = {_fmt(tables[t])}: must be a table, [{t}]")
+    fixed, grid = tables["fixed"], tables["grid"]
+    for name, value in fixed.items():
+        _check_name("fixed", name)
+        _check_value("fixed", name, value)
+    try:
+        check_run(scenario, fixed)
+    except (ParameterError, ValueError) as exc:
+        raise SpecError(f"[fixed] {exc}") from None
+    if "grid" in data and not grid:
+        raise SpecError("[grid] is empty: give at least one list, e.g. Kc = [1e5, 4e5]")
+    if not grid and "sample" not in data:
+        raise SpecError("nothing varies: give a [grid] of lists and/or a [sample] of ranges")
+    for name, values in grid.items():
+        _check_name("grid", name)
+        if name in fixed:
+            raise SpecError(f"[grid] {name}: also in [fixed]; give it once")
+        if not isinstance(values, list):
+            raise SpecError(f"[grid] {name} = {_fmt(values)}: must be a list of values, e.g. {name} = [{_fmt(values)}]")
+        if not values:
+            raise SpecError(f"[grid] {name} = []: an empty list gives no runs")
+        if len({json.dumps(_canonical(v)) for v in values}) < len(values):
+            raise SpecError(f"[grid] {name} = {_fmt(values)}: a value appears twice")
+        for v in values:
+            _check_value("grid", name, v)
+            try:
+                check_run(scenario, {**fixed, name: v})
+            except (ParameterError, ValueError) as exc:
+                raise SpecError(f"[grid] {exc}") from None
+    combos = [dict(zip(grid, c)) for c in itertools.product(*grid.values())] if grid else [{}]
+    s_names, points = _sample_points(tables["sample"], scenario, fixed, grid) if "sample" in data else ([], [{}])
+    runs = [{**c, **p} for c in combos for p in points]
+    spec = SweepSpec(scenario, dict(fixed), list(grid) + s_names, runs, float(timeout), text)
+    for run in runs:
+        try:
+            check_run(scenario, spec.settings(run))
+        except (ParameterError, ValueError) as exc:
+            what = ", ".join(f"{k} = {_fmt(v)}" for k, v in run.items())
+            raise SpecError(f"the run with {what}: {exc}") from None
+    return spec
+
+
+def load_spec(path) -> SweepSpec:
+    """Read and check the sweep spec at ``path`` (see the module); :class:`SpecError` if it is bad."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpecError(f"{path}: cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
+    return parse_spec(text, label=path.name)
+
+
+# ------------------------------------------------------------------ one run, in the guarded process
+def _fault(settings: dict) -> None:
+    """The test hook of :data:`FAULT_ENV` (see the module)."""
+    spec = os.environ.get(FAULT_ENV)
+    if not spec:
+        return
+    for action, match in json.loads(spec).items():
+        if all(_canonical(settings.get(k)) == _canonical(v) for k, v in match.items()):
+            if action == "abort":
+                os.abort()
+            if action == "hang":
+                while True:
+                    time.sleep(60)
+
+
+def _one_line(text: str, limit: int = 400) -> str:
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def row_from_summary(summary: dict) -> dict:
+    """The metric columns of ``runs.csv`` from a run's ``summary.json`` content."""
+    return {"max_abs_phi_11_deg": summary["max_abs_phi_deg"]["phi[1,1]"],
+            "max_tip_error_m": max(summary["max_tip_error_m"].values()),
+            "coupling_energy_J": summary["coupling_energy_J"], "passivity_min_J": summary["passivity_min_J"],
+            "run_time_s": summary["run_time_s"], "passive": summary["passive"], "end_time_s": summary["stop_time"]}
+
+
+def execute_run(scenario: str, settings: dict, systems, work_dir, keep: bool = False) -> dict:
+    """Run one sweep run with :func:`harness.scenarios.run_scenario` (no figures) in this process.
+
+    Returns ``{"row": {status, message, metrics...}, "files": {name: bytes}}``; ``files`` holds
+    ``results.csv`` and ``summary.json`` when ``keep``. A run the energy monitor stops is
+    ``unstable``, any other error ``failed``; either way the metrics of what was recorded are kept.
+    """
+    from harness.master import CoSimulationError, CoSimulationUnstable
+    from harness.scenarios import make_scenario, run_scenario, summarize
+
+    _fault(settings)
+    kw = scenario_arguments(settings)
+    run_dir = Path(tempfile.mkdtemp(prefix="run_", dir=work_dir))
+    t0 = time.perf_counter()
+    row = {}
+    try:
+        summary = run_scenario(scenario, run_dir, figures=False, systems=systems, **kw)
+        row.update(row_from_summary(summary), status="ok", message="")
+    except CoSimulationError as exc:
+        row.update(status="unstable" if isinstance(exc, CoSimulationUnstable) else "failed", message=_one_line(exc))
+        result = exc.result
+        if result is not None and len(result):
+            opts = {k: v for k, v in kw.items() if k not in ("step", "coupling", "output_interval")}
+            summary = summarize(result, make_scenario(scenario, **opts), time.perf_counter() - t0)
+            row.update(row_from_summary(summary))
+            (run_dir / "summary.json").write_text(json.dumps({**summary, "failed": True, "status": row["status"],
+                                                              "error": str(exc)}, indent=2))
+        else:
+            row["run_time_s"] = time.perf_counter() - t0
+    except Exception as exc:  # a run must not take the sweep down; say what happened
+        row.update(status="failed", message=_one_line(f"{type(exc).__name__}: {exc}"),
+                   run_time_s=time.perf_counter() - t0)
+    files = {}
+    if keep:
+        for name in ("results.csv", "summary.json"):
+            if (run_dir / name).is_file():
+                files[name] = (run_dir / name).read_bytes()
+    shutil.rmtree(run_dir, ignore_errors=True)
+    return {"row": row, "files": files}
+
+
+def _send(fd: int, obj) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    data = struct.pack("<Q", len(data)) + data
+    view = memoryview(data)
+    while view:
+        n = os.write(fd, view)
+        view = view[n:]
+
+
+def _receive(fd: int, deadline: float | None = None):
+    """One message from ``fd``; ``TimeoutError`` past ``deadline`` (``time.monotonic``), ``EOFError``
+    if the other end closed."""
+    def read(n):
+        chunks, got = [], 0
+        while got < n:
+            if deadline is not None:
+                left = deadline - time.monotonic()
+                if left <= 0 or not select.select([fd], [], [], left)[0]:
+                    raise TimeoutError
+            chunk = os.read(fd, n - got)
+            if not chunk:
+                raise EOFError
+            chunks.append(chunk)
+            got += len(chunk)
+        return b"".join(chunks)
+    (n,) = struct.unpack("<Q", read(8))
+    return pickle.loads(read(n))
+
+
+def runner_main() -> None:
+    """The guarded process: reads runs from stdin, answers on the stdout it was started with
+    (its own prints go to stderr), until stdin closes. ``sys.argv[1]`` is its work folder."""
+    reply = os.dup(1)
+    os.dup2(2, 1)  # whatever an FMU or a library prints goes to the log, not into the answers
+    work = Path(sys.argv[1])
+    work.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    from harness.scenarios import PreparedSystems  # noqa: F401  (the imports a run needs, before "ready")
+    systems = PreparedSystems(work / "systems")
+    _send(reply, {"ready": True, "import_s": time.perf_counter() - t0, "pid": os.getpid()})
+    while True:
+        try:
+            request = _receive(0)
+        except EOFError:
+            break
+        prepared = dict(systems.prepare_s)
+        out = execute_run(request["scenario"], request["settings"], systems, work, request.get("keep", False))
+        out["prepare_s"] = sum(v for k, v in systems.prepare_s.items() if k not in prepared)
+        _send(reply, out)
+    shutil.rmtree(work, ignore_errors=True)
+
+
+class GuardedRunner:
+    """Runs sweep runs one at a time in a child process of its own, restarted when it dies.
+
+    The child (:func:`runner_main`) keeps its FMUs built and extracted between runs. A run
+    that kills it is ``failed`` (with the signal and the child's last output), one that does not
+    answer within its timeout is ``timeout`` (the child is killed); the next run starts a new
+    child. ``work`` is this runner's folder (removed by :meth:`close`).
+    """
+
+    def __init__(self):
+        self.work = Path(tempfile.mkdtemp(prefix="flexarm_sweep_runner_"))
+        self.proc = None
+        self.lock = threading.Lock()
+        self.started = 0
+        self.start_s = 0.0
+
+    def _start(self) -> None:
+        root = str(Path(__file__).resolve().parent.parent)  # the harness this worker runs
+        env = dict(os.environ)
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        self.started += 1
+        self.work.mkdir(parents=True, exist_ok=True)
+        self.log_path = self.work / f"runner_{self.started}.log"
+        t0 = time.perf_counter()
+        with open(self.log_path, "wb") as log:
+            self.proc = subprocess.Popen([sys.executable, "-c", "from harness.sweep import runner_main; runner_main()",
+                                          str(self.work / f"child_{self.started}")],
+                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, env=env,
+                                         start_new_session=True)
+        try:
+            _receive(self.proc.stdout.fileno(), time.monotonic() + 300)
+        except (EOFError, TimeoutError, pickle.UnpicklingError):
+            why = self._stop()
+            raise RuntimeError(f"the run process did not start ({why}){self._log_tail()}") from None
+        self.start_s = time.perf_counter() - t0
+
+    def _log_tail(self, n: int = 3) -> str:
+        try:
+            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()]
+        except OSError:
+            return ""
+        return ("; its last output: " + " | ".join(lines[-n:])) if lines else ""
+
+    def _stop(self) -> str:
+        """Kill the child (and anything it started); say how it ended."""
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return "not running"
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        rc = proc.wait()
+        for f in (proc.stdin, proc.stdout):
+            try:
+                f.close()
+            except OSError:
+                pass
+        if rc < 0:
+            try:
+                return f"killed by signal {signal.Signals(-rc).name}"
+            except ValueError:
+                return f"killed by signal {-rc}"
+        return f"exit code {rc}"
+
+    def run(self, scenario: str, settings: dict, timeout: float, keep: bool = False) -> dict:
+        """One run, guarded: ``{"row", "files", "prepare_s", "start_s"}``."""
+        with self.lock:
+            return self._run(scenario, settings, timeout, keep)
+
+    def _run(self, scenario, settings, timeout, keep):
+        start_s = 0.0
+        if self.proc is None or self.proc.poll() is not None:
+            self._stop()
+            try:
+                self._start()
+            except RuntimeError as exc:
+                return {"row": {"status": "failed", "message": _one_line(exc)}, "files": {}, "start_s": 0.0}
+            start_s = self.start_s
+        t0 = time.perf_counter()
+        try:
+            _send(self.proc.stdin.fileno(), {"scenario": scenario, "settings": settings, "keep": keep})
+            out = _receive(self.proc.stdout.fileno(), time.monotonic() + timeout)
+        except TimeoutError:
+            self._stop()
+            out = {"row": {"status": "timeout", "message": f"no result after {timeout:g} s: the run's process "
+                                                            "was stopped", "run_time_s": time.perf_counter() - t0},
+                   "files": {}}
+        except (EOFError, BrokenPipeError, pickle.UnpicklingError):
+            why = self._stop()
+            out = {"row": {"status": "failed", "message": _one_line(f"the run's process died ({why})"
+                                                                     f"{self._log_tail()}"),
+                           "run_time_s": time.perf_counter() - t0}, "files": {}}
+        out["start_s"] = start_s
+        return out
+
+    def close(self, wait: bool = True) -> bool:
+        """Stop the child and remove the folder (the runner can still run again); with
+        ``wait=False`` only if no run is under way. Returns whether it was closed."""
+        if not self.lock.acquire(blocking=wait):
+            return False
+        try:
+            self._stop()
+            shutil.rmtree(self.work, ignore_errors=True)
+            return True
+        finally:
+            self.lock.release()
+
+
+_LOCAL = threading.local()
+_ALL_RUNNERS: list = []
+
+
+def _close_runners() -> None:
+    for r in _ALL_RUNNERS:
+        r.close()
+
+
+def run_on_worker(scenario: str, settings: dict, timeout: float, keep: bool = False) -> dict:
+    """The Dask task: one run through this worker thread's :class:`GuardedRunner`.
+
+    Returns ``{"row", "files", "prepare_s", "start_s", "task_s", "worker"}``: the row's
+    status, message and metrics, the kept files, the time (s) spent building and extracting
+    FMUs and starting the run process for this run, the task's wall time, and the worker."""
+    import atexit
+
+    t0 = time.perf_counter()
+    runner = getattr(_LOCAL, "runner", None)
+    if runner is None:
+        runner = _LOCAL.runner = GuardedRunner()
+        if not _ALL_RUNNERS:
+            atexit.register(_close_runners)
+        _ALL_RUNNERS.append(runner)
+    out = runner.run(scenario, settings, timeout, keep)
+    out["task_s"] = time.perf_counter() - t0
+    out["worker"] = f"{os.uname().nodename}:{os.getpid()}"
+    return out
+
+
+def _shutdown_worker_runners() -> int:
+    """Close this worker's idle run processes (sent to every worker when a sweep ends; a run of
+    another sweep on the same cluster goes on). Returns how many were closed."""
+    return sum(r.close(wait=False) for r in _ALL_RUNNERS)
+
+
+# ------------------------------------------------------------------ runs.csv
+def columns(spec: SweepSpec) -> list:
+    """The header of ``runs.csv``: ``run`` (the key), the varied names, ``status``, ``message``,
+    :data:`METRICS`, :data:`EXTRA_COLUMNS`."""
+    return ["run", *spec.varied, "status", "message", *METRICS, *EXTRA_COLUMNS]
+
+
+def _cell(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else str(value)
+    if isinstance(value, (list, tuple)):
+        return " ".join(_cell(v) for v in value)
+    return str(value)
+
+
+def read_runs(path) -> tuple[list, list]:
+    """``(header, rows)`` of a ``runs.csv``; rows are dicts of strings. A last line cut short (an
+    interrupted write) is left out."""
+    with open(path, newline="") as fh:
+        lines = list(csv.reader(fh))
+    if not lines:
+        return [], []
+    header = lines[0]
+    rows = [dict(zip(header, r)) for r in lines[1:] if len(r) == len(header)]
+    return header, rows
+
+
+def _float(text: str):
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return None
+
+
+# ------------------------------------------------------------------ the sweep
+class Progress:
+    """One line on stderr: runs done, failed, unstable, rate and time left."""
+
+    def __init__(self, total: int, done: int, enabled: bool):
+        self.total, self.done0, self.enabled = total, done, enabled
+        self.done, self.failed, self.unstable = done, 0, 0
+        self.t0 = time.perf_counter()
+
+    def update(self, status: str | None = None) -> None:
+        if status is not None:
+            self.done += 1
+            self.failed += status in ("failed", "timeout")
+            self.unstable += status == "unstable"
+        if not self.enabled:
+            return
+        elapsed = time.perf_counter() - self.t0
+        new = self.done - self.done0
+        rate = new / elapsed if elapsed > 0 and new else 0.0
+        left = (self.total - self.done) / rate if rate > 0 else float("nan")
+        width = 24
+        filled = int(width * self.done / self.total) if self.total else width
+        eta = f"{int(left) // 60}:{int(left) % 60:02d}" if math.isfinite(left) else "-:--"
+        print(f"\r  [{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} runs, {self.failed} failed or timed out, "
+              f"{self.unstable} unstable, {rate:.2f} runs/s, {eta} left ", end="", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.enabled:
+            print(file=sys.stderr, flush=True)
+
+
+def _check_out(spec: SweepSpec, out: Path) -> tuple[list, set]:
+    """The rows already in ``out/runs.csv`` and their keys; refuses a folder of another sweep."""
+    meta = {"scenario": spec.scenario, "fixed": {k: _canonical(v) for k, v in spec.fixed.items()},
+            "varied": spec.varied}
+    meta_path, runs_path = out / "sweep.json", out / "runs.csv"
+    if meta_path.exists():
+        try:
+            old = json.loads(meta_path.read_text())
+        except (OSError, ValueError):
+            old = None
+        if old != meta:
+            raise SpecError(f"--out {out}: holds runs of another sweep (scenario, [fixed] or the varied names "
+                            f"differ: {_one_line(json.dumps(old), 200)}); give another --out")
+    elif runs_path.exists():
+        raise SpecError(f"--out {out}: has a runs.csv but no sweep.json; give another --out")
+    meta_path.write_text(json.dumps(meta, indent=2))
+    (out / "spec.toml").write_text(spec.source)
+    rows = []
+    if runs_path.exists():
+        header, rows = read_runs(runs_path)
+        if header and header != columns(spec):
+            raise SpecError(f"--out {out}: its runs.csv has other columns; give another --out")
+        # rewrite it whole, without a line an interruption may have cut short
+        with open(runs_path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(columns(spec))
+            for r in rows:
+                w.writerow([r.get(c, "") for c in columns(spec)])
+    return rows, {r["run"] for r in rows}
+
+
+def _start_client(scheduler: str | None, workers: int | None):
+    import logging
+
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="30s"), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SpecError(f"--scheduler {scheduler}: cannot connect ({_one_line(exc, 200)})") from None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def run_sweep(spec: SweepSpec, out_dir, *, scheduler: str | None = None, workers: int | None = None,
+              keep_runs: bool = False, progress: bool = True, figures: bool = True) -> dict:
+    """Run the sweep ``spec`` on Dask, recording each run in ``out_dir/runs.csv`` as it finishes.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        From :func:`load_spec` or :func:`parse_spec`.
+    out_dir : str or Path
+        Folder of ``runs.csv`` (one row per run, :func:`columns`), ``sweep.json`` and
+        ``spec.toml`` (what it holds), the figures, and with ``keep_runs`` ``runs/<run>/``
+        (each run's ``results.csv`` and ``summary.json``). Runs already in ``runs.csv`` (any
+        status) are not run again.
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``); by default a local cluster
+        of ``workers`` worker processes, one thread each.
+    workers : int, optional
+        Local worker processes (default: the machine's cores).
+    keep_runs : bool
+        Keep each run's ``results.csv`` and ``summary.json``.
+    progress : bool
+        A progress line on stderr.
+    figures : bool
+        Draw :func:`sweep_figures` at the end.
+
+    Returns
+    -------
+    dict
+        ``{"total", "done_before", "ran", "counts" (per status), "wall_s" (of the runs),
+        "start_s" (cluster start), "tasks" (per run: key, status, run_time_s, task_s,
+        prepare_s, start_s, worker), "figures"}``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    old_rows, done = _check_out(spec, out)
+    todo = [r for r in spec.runs if spec.key(r) not in done]
+    # the same run twice in a spec (a sampled value equal to another) is run once
+    todo = list({spec.key(r): r for r in todo}.values())
+    header = columns(spec)
+    stats = {"total": len({spec.key(r) for r in spec.runs}), "done_before": len(done), "ran": 0,
+             "counts": {s: 0 for s in STATUSES}, "wall_s": 0.0, "start_s": 0.0, "tasks": [], "figures": []}
+    for r in old_rows:
+        if r.get("run") in {spec.key(x) for x in spec.runs} and r.get("status") in stats["counts"]:
+            stats["counts"][r["status"]] += 1
+    if progress:
+        print(f"sweep: {stats['total']} runs, {len(done)} recorded already, {len(todo)} to run", file=sys.stderr)
+    if todo:
+        _run_all(spec, out, header, todo, stats, scheduler, workers, keep_runs, progress)
+    if figures:
+        stats["figures"] = [str(p) for p in sweep_figures(spec, out)]
+    return stats
+
+
+def _run_all(spec, out, header, todo, stats, scheduler, workers, keep_runs, progress):
+    from dask.distributed import as_completed
+
+    t0 = time.perf_counter()
+    client, cluster = _start_client(scheduler, workers)
+    stats["start_s"] = time.perf_counter() - t0
+    bar = Progress(stats["total"], stats["done_before"], progress)
+    futures = {}
+    try:
+        tag = os.urandom(4).hex()
+        for run in todo:
+            key = spec.key(run)
+            f = client.submit(run_on_worker, spec.scenario, spec.settings(run), spec.timeout, keep_runs,
+                              key=f"flexarm-run-{key}-{tag}", pure=False)
+            futures[f] = (key, run)
+        t1 = time.perf_counter()
+        bar.update()
+        with open(out / "runs.csv", "a", newline="") as fh:
+            w = csv.writer(fh)
+            if fh.tell() == 0:
+                w.writerow(header)
+            for f in as_completed(futures):
+                key, run = futures.pop(f)
+                try:
+                    res = f.result()
+                except Exception as exc:  # the task itself was lost (a worker died under it)
+                    res = {"row": {"status": "failed", "message": _one_line(f"{type(exc).__name__}: {exc}")},
+                           "files": {}}
+                row = res["row"]
+                w.writerow([_cell(v) for v in [key, *(run[n] for n in spec.varied), row.get("status"),
+                                               row.get("message", ""), *(row.get(m) for m in METRICS),
+                                               *(row.get(m) for m in EXTRA_COLUMNS)]])
+                fh.flush()
+                os.fsync(fh.fileno())
+                if keep_runs and res.get("files"):
+                    d = out / "runs" / key
+                    d.mkdir(parents=True, exist_ok=True)
+                    for name, data in res["files"].items():
+                        (d / name).write_bytes(data)
+                stats["ran"] += 1
+                stats["counts"][row["status"]] += 1
+                stats["tasks"].append({"key": key, "status": row["status"], "run_time_s": row.get("run_time_s"),
+                                       **{k: res.get(k) for k in ("task_s", "prepare_s", "start_s", "worker")}})
+                bar.update(row["status"])
+        stats["wall_s"] = time.perf_counter() - t1
+    finally:
+        bar.close()
+        for f in futures:
+            f.cancel()
+        try:
+            client.run(_shutdown_worker_runners)
+        except Exception:  # the cluster may be gone already (Ctrl-C); its workers' run processes
+            pass           # end by themselves when their worker does
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# ------------------------------------------------------------------ figures
+def _rows_of(spec: SweepSpec, out: Path) -> list:
+    """The rows of ``runs.csv`` that belong to ``spec``, with the varied values of the spec."""
+    if not (out / "runs.csv").exists():
+        return []
+    _, rows = read_runs(out / "runs.csv")
+    by_key = {spec.key(r): r for r in spec.runs}
+    got = []
+    for r in rows:
+        if r.get("run") in by_key:
+            got.append({**r, **by_key[r["run"]]})
+    return got
+
+
+def _numeric(name, rows) -> bool:
+    return all(_is_number(r[name]) for r in rows)
+
+
+def _cells(ax, xs, ys, values, colors=None, cmap=None, fmt=None, log_color=False):
+    """Draw a categorical grid of cells (x values x y values) on ``ax``."""
+    import matplotlib.colors as mcolors
+    import numpy as np
+
+    xi = {v: i for i, v in enumerate(xs)}
+    yi = {v: i for i, v in enumerate(ys)}
+    grid = np.full((len(ys), len(xs)), np.nan)
+    for (x, y), v in values.items():
+        grid[yi[y], xi[x]] = v
+    if colors is not None:  # v is a category index
+        cm = mcolors.ListedColormap(colors)
+        im = ax.imshow(grid, origin="lower", cmap=cm, vmin=-0.5, vmax=len(colors) - 0.5, aspect="auto")
+    else:
+        finite = grid[np.isfinite(grid)]
+        norm = None
+        if log_color and finite.size and finite.min() > 0:
+            norm = mcolors.LogNorm(vmin=finite.min(), vmax=max(finite.max(), finite.min() * 1.0001))
+        im = ax.imshow(grid, origin="lower", cmap=cmap or "viridis", norm=norm, aspect="auto")
+        for (x, y), v in values.items():
+            if v is not None and np.isfinite(v):
+                ax.text(xi[x], yi[y], fmt(v) if fmt else f"{v:.3g}", ha="center", va="center", fontsize=7,
+                        color="white")
+    ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs], rotation=45 if len(xs) > 6 else 0)
+    ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+    return im
+
+
+def _panels(rows, x, y, others):
+    """Rows grouped by the values of the other varied names (one panel each)."""
+    groups = {}
+    for r in rows:
+        groups.setdefault(tuple((o, json.dumps(_canonical(r[o]))) for o in others), []).append(r)
+    return groups
+
+
+def _panel_title(key):
+    return ", ".join(f"{o} = {json.loads(v) if not isinstance(json.loads(v), float) else format(json.loads(v), 'g')}"
+                     for o, v in key) or "all runs"
+
+
+#: Panels drawn at most per figure (one per value of the varied names other than x and y).
+MAX_PANELS = 16
+
+
+def heat_map(spec: SweepSpec, out_dir, metric: str, x: str, y: str):
+    """``heat_map_<metric>.png``: ``metric`` over the varied ``x`` and ``y``, one panel per value
+    of the other varied names. A grid is drawn as cells, sampled points as coloured dots; a run
+    without the metric is left blank. Returns the path, or None if there is nothing to draw."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    rows = _rows_of(spec, out)
+    if not rows or not (_numeric(x, rows) and _numeric(y, rows)):
+        return None
+    others = [n for n in spec.varied if n not in (x, y)]
+    groups = _panels(rows, x, y, others)
+    if len(groups) > MAX_PANELS:
+        return None
+    ncol = min(len(groups), 4)
+    nrow = math.ceil(len(groups) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.6 * nrow), squeeze=False)
+    for ax, (key, rs) in zip(axes.flat, sorted(groups.items())):
+        xs, ys = sorted({r[x] for r in rs}), sorted({r[y] for r in rs})
+        vals = {(r[x], r[y]): _float(r[metric]) for r in rs}
+        if len(xs) * len(ys) <= len(rs):
+            im = _cells(ax, xs, ys, {k: (v if v is not None else float("nan")) for k, v in vals.items()},
+                        log_color=metric in ("max_tip_error_m", "run_time_s"))
+        else:
+            pts = [(r[x], r[y], v) for r, v in ((r, _float(r[metric])) for r in rs) if v is not None]
+            im = ax.scatter([p[0] for p in pts], [p[1] for p in pts], c=[p[2] for p in pts], s=40)
+            for scale, name in ((ax.set_xscale, x), (ax.set_yscale, y)):
+                v = [r[name] for r in rs]
+                if min(v) > 0 and max(v) / min(v) > 20:
+                    scale("log")
+        fig.colorbar(im, ax=ax, label=metric)
+        ax.set(xlabel=x, ylabel=y, title=_panel_title(key))
+    for ax in list(axes.flat)[len(groups):]:
+        ax.set_visible(False)
+    fig.suptitle(f"{spec.scenario}: {metric}", fontsize=10)
+    fig.tight_layout()
+    path = out / f"heat_map_{metric}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+#: The stability map's categories: name, colour.
+STABILITY = (("passive", "#4caf50"), ("stable, not passive", "#ffb300"), ("unstable", "#e53935"),
+             ("failed or timeout", "#9e9e9e"))
+
+
+def stability_category(row: dict) -> int:
+    """Index into :data:`STABILITY` of a ``runs.csv`` row."""
+    if row["status"] == "unstable":
+        return 2
+    if row["status"] != "ok":
+        return 3
+    return 0 if row.get("passive") == "true" else 1
+
+
+def stability_map(spec: SweepSpec, out_dir):
+    """``stability_map.png``: for each coupling scheme, passive / not passive / unstable over the
+    communication step x ``Kc`` (needs both among the varied names). Returns the path or None."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    out = Path(out_dir)
+    if "step" not in spec.varied or "Kc" not in spec.varied:
+        return None
+    rows = _rows_of(spec, out)
+    if not rows:
+        return None
+    coupling = lambda r: r.get("coupling", spec.fixed.get("coupling", "gauss-seidel"))  # noqa: E731
+    others = [n for n in spec.varied if n not in ("step", "Kc", "coupling")]
+    groups = {}
+    for r in rows:
+        groups.setdefault((coupling(r),) + tuple(json.dumps(_canonical(r[o])) for o in others), []).append(r)
+    if len(groups) > MAX_PANELS:
+        return None
+    from harness.scenarios import SCHEMES
+    order = sorted(groups, key=lambda k: (list(SCHEMES).index(k[0]) if k[0] in SCHEMES else 99, k[1:]))
+    ncol = min(len(order), 4)
+    nrow = math.ceil(len(order) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 3.3 * nrow + 0.6), squeeze=False)
+    for ax, k in zip(axes.flat, order):
+        rs = groups[k]
+        xs, ys = sorted({r["step"] for r in rs}), sorted({r["Kc"] for r in rs})
+        _cells(ax, xs, ys, {(r["step"], r["Kc"]): stability_category(r) for r in rs}, colors=[c for _, c in STABILITY])
+        extra = ", ".join(f"{o} = {json.loads(v):g}" for o, v in zip(others, k[1:]))
+        ax.set(xlabel="communication step [s]", ylabel="Kc [N/m]", title=k[0] + (f"\n{extra}" if extra else ""))
+    for ax in list(axes.flat)[len(order):]:
+        ax.set_visible(False)
+    fig.legend(handles=[Patch(color=c, label=n) for n, c in STABILITY], loc="lower center", ncol=4, fontsize=8)
+    fig.suptitle(f"{spec.scenario}: stability of the coupling schemes", fontsize=10)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    path = out / "stability_map.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def sweep_figures(spec: SweepSpec, out_dir) -> list:
+    """The figures of a sweep from its ``runs.csv``: heat maps of ``max_abs_phi_11_deg`` and
+    ``max_tip_error_m`` over the first two numeric varied names, and :func:`stability_map`."""
+    out = Path(out_dir)
+    rows = _rows_of(spec, out)
+    numeric = [n for n in spec.varied if rows and _numeric(n, rows)]
+    paths = []
+    if len(numeric) >= 2:
+        for metric in ("max_abs_phi_11_deg", "max_tip_error_m"):
+            paths.append(heat_map(spec, out, metric, numeric[0], numeric[1]))
+    paths.append(stability_map(spec, out))
+    return [p for p in paths if p is not None]
