@@ -79,9 +79,10 @@ TOP_KEYS = ("scenario", "timeout", "fixed", "grid", "sample")
 DEFAULT_TIMEOUT = 600.0
 #: The metrics of each run in ``runs.csv``, from the run's summary (:func:`harness.scenarios.summarize`).
 METRICS = ("max_abs_phi_11_deg", "max_tip_error_m", "coupling_energy_J", "passivity_min_J", "run_time_s")
-#: More columns: whether the passivity observer stayed >= 0 (``check_cosim_passivity``), and the
-#: last time recorded (s; below ``stop_time`` for a run that was stopped).
-EXTRA_COLUMNS = ("passive", "end_time_s")
+#: More columns: whether the passivity observer stayed >= 0 (``check_cosim_passivity``), the
+#: last time recorded (s; below ``stop_time`` for a run that was stopped), and the Dask worker
+#: that ran it (``host:pid``).
+EXTRA_COLUMNS = ("passive", "end_time_s", "worker")
 STATUSES = ("ok", "unstable", "failed", "timeout")
 FAULT_ENV = "FLEXARM_SWEEP_FAULT"
 
@@ -813,7 +814,7 @@ def _run_all(spec, out, header, todo, stats, scheduler, workers, keep_runs, prog
                 except Exception as exc:  # the task itself was lost (a worker died under it)
                     res = {"row": {"status": "failed", "message": _one_line(f"{type(exc).__name__}: {exc}")},
                            "files": {}}
-                row = res["row"]
+                row = {**res["row"], "worker": res.get("worker")}
                 w.writerow([_cell(v) for v in [key, *(run[n] for n in spec.varied), row.get("status"),
                                                row.get("message", ""), *(row.get(m) for m in METRICS),
                                                *(row.get(m) for m in EXTRA_COLUMNS)]])
@@ -861,8 +862,10 @@ def _numeric(name, rows) -> bool:
     return all(_is_number(r[name]) for r in rows)
 
 
-def _cells(ax, xs, ys, values, colors=None, cmap=None, fmt=None, log_color=False):
-    """Draw a categorical grid of cells (x values x y values) on ``ax``."""
+def _cells(ax, xs, ys, values, colors=None, labels=None, log_color=False):
+    """Draw a categorical grid of cells (x values x y values) on ``ax``: ``values[(x, y)]`` a
+    category index into ``colors``, or a number (NaN: a grey cell, with ``labels[(x, y)]``)."""
+    import matplotlib
     import matplotlib.colors as mcolors
     import numpy as np
 
@@ -871,22 +874,36 @@ def _cells(ax, xs, ys, values, colors=None, cmap=None, fmt=None, log_color=False
     grid = np.full((len(ys), len(xs)), np.nan)
     for (x, y), v in values.items():
         grid[yi[y], xi[x]] = v
-    if colors is not None:  # v is a category index
-        cm = mcolors.ListedColormap(colors)
-        im = ax.imshow(grid, origin="lower", cmap=cm, vmin=-0.5, vmax=len(colors) - 0.5, aspect="auto")
+    if colors is not None:
+        im = ax.imshow(grid, origin="lower", cmap=mcolors.ListedColormap(colors), vmin=-0.5,
+                       vmax=len(colors) - 0.5, aspect="auto")
     else:
         finite = grid[np.isfinite(grid)]
         norm = None
-        if log_color and finite.size and finite.min() > 0:
-            norm = mcolors.LogNorm(vmin=finite.min(), vmax=max(finite.max(), finite.min() * 1.0001))
-        im = ax.imshow(grid, origin="lower", cmap=cmap or "viridis", norm=norm, aspect="auto")
+        if log_color and finite.size and finite.min() > 0 and finite.max() > finite.min():
+            norm = mcolors.LogNorm(vmin=finite.min(), vmax=finite.max())
+        cmap = matplotlib.colormaps["viridis"].copy()
+        cmap.set_bad("#d9d9d9")
+        im = ax.imshow(np.ma.masked_invalid(grid), origin="lower", cmap=cmap, norm=norm, aspect="auto")
         for (x, y), v in values.items():
-            if v is not None and np.isfinite(v):
-                ax.text(xi[x], yi[y], fmt(v) if fmt else f"{v:.3g}", ha="center", va="center", fontsize=7,
-                        color="white")
-    ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs], rotation=45 if len(xs) > 6 else 0)
-    ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+            text = f"{v:.3g}" if np.isfinite(v) else (labels or {}).get((x, y), "")
+            ax.text(xi[x], yi[y], text, ha="center", va="center", fontsize=6,
+                    color="white" if np.isfinite(v) else "black")
+    ax.set_xticks(np.arange(len(xs) + 1) - 0.5, minor=True)
+    ax.set_yticks(np.arange(len(ys) + 1) - 0.5, minor=True)
+    ax.grid(which="minor", color="white", linewidth=1.5)
+    ax.tick_params(which="minor", length=0)
+    ax.set_xticks(range(len(xs)), [f"{v:.3g}" for v in xs], rotation=45 if len(xs) > 5 else 0)
+    ax.set_yticks(range(len(ys)), [f"{v:.3g}" for v in ys])
     return im
+
+
+def _scheme_order(key):
+    """Sort key of panels: coupling schemes in the order of :data:`harness.scenarios.SCHEMES`."""
+    from harness.scenarios import SCHEMES
+
+    return [(list(SCHEMES).index(json.loads(v)) if o == "coupling" and json.loads(v) in SCHEMES else 99, v)
+            for o, v in key]
 
 
 def _panels(rows, x, y, others):
@@ -925,14 +942,17 @@ def heat_map(spec: SweepSpec, out_dir, metric: str, x: str, y: str):
     ncol = min(len(groups), 4)
     nrow = math.ceil(len(groups) / ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.6 * nrow), squeeze=False)
-    for ax, (key, rs) in zip(axes.flat, sorted(groups.items())):
+    for ax, key in zip(axes.flat, sorted(groups, key=_scheme_order)):
+        rs = groups[key]
         xs, ys = sorted({r[x] for r in rs}), sorted({r[y] for r in rs})
-        vals = {(r[x], r[y]): _float(r[metric]) for r in rs}
+        # a run that did not finish has no value here (its metrics are those of the part recorded)
+        value = lambda r: _float(r[metric]) if r["status"] == "ok" and _float(r[metric]) is not None else float("nan")  # noqa: E731
         if len(xs) * len(ys) <= len(rs):
-            im = _cells(ax, xs, ys, {k: (v if v is not None else float("nan")) for k, v in vals.items()},
+            im = _cells(ax, xs, ys, {(r[x], r[y]): value(r) for r in rs},
+                        labels={(r[x], r[y]): r["status"] for r in rs},
                         log_color=metric in ("max_tip_error_m", "run_time_s"))
         else:
-            pts = [(r[x], r[y], v) for r, v in ((r, _float(r[metric])) for r in rs) if v is not None]
+            pts = [(r[x], r[y], value(r)) for r in rs if math.isfinite(value(r))]
             im = ax.scatter([p[0] for p in pts], [p[1] for p in pts], c=[p[2] for p in pts], s=40)
             for scale, name in ((ax.set_xscale, x), (ax.set_yscale, y)):
                 v = [r[name] for r in rs]
@@ -986,6 +1006,7 @@ def stability_map(spec: SweepSpec, out_dir):
     if len(groups) > MAX_PANELS:
         return None
     from harness.scenarios import SCHEMES
+
     order = sorted(groups, key=lambda k: (list(SCHEMES).index(k[0]) if k[0] in SCHEMES else 99, k[1:]))
     ncol = min(len(order), 4)
     nrow = math.ceil(len(order) / ncol)
