@@ -452,6 +452,14 @@ def _receive(fd: int, deadline: float | None = None):
 def runner_main() -> None:
     """The guarded process: reads runs from stdin, answers on the stdout it was started with
     (its own prints go to stderr), until stdin closes. ``sys.argv[1]`` is its work folder."""
+    if sys.platform.startswith("linux"):  # killed with the worker thread that started it, however it ends
+        import ctypes
+        try:
+            ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if len(sys.argv) > 2 and os.getppid() != int(sys.argv[2]):
+        return  # that thread is gone already
     reply = os.dup(1)
     os.dup2(2, 1)  # whatever an FMU or a library prints goes to the log, not into the answers
     work = Path(sys.argv[1])
@@ -459,17 +467,18 @@ def runner_main() -> None:
     t0 = time.perf_counter()
     from harness.scenarios import PreparedSystems  # noqa: F401  (the imports a run needs, before "ready")
     systems = PreparedSystems(work / "systems")
-    _send(reply, {"ready": True, "import_s": time.perf_counter() - t0, "pid": os.getpid()})
-    while True:
-        try:
+    try:
+        _send(reply, {"ready": True, "import_s": time.perf_counter() - t0, "pid": os.getpid()})
+        while True:
             request = _receive(0)
-        except EOFError:
-            break
-        prepared = dict(systems.prepare_s)
-        out = execute_run(request["scenario"], request["settings"], systems, work, request.get("keep", False))
-        out["prepare_s"] = sum(v for k, v in systems.prepare_s.items() if k not in prepared)
-        _send(reply, out)
-    shutil.rmtree(work, ignore_errors=True)
+            prepared = dict(systems.prepare_s)
+            out = execute_run(request["scenario"], request["settings"], systems, work, request.get("keep", False))
+            out["prepare_s"] = sum(v for k, v in systems.prepare_s.items() if k not in prepared)
+            _send(reply, out)
+    except (EOFError, BrokenPipeError):
+        # the worker is gone without stopping this process (it kills it otherwise): nobody else
+        # will remove the runner's folder
+        shutil.rmtree(work.parent, ignore_errors=True)
 
 
 class GuardedRunner:
@@ -481,12 +490,29 @@ class GuardedRunner:
     child. ``work`` is this runner's folder (removed by :meth:`close`).
     """
 
+    PREFIX = "flexarm_sweep_runner_"
+
     def __init__(self):
-        self.work = Path(tempfile.mkdtemp(prefix="flexarm_sweep_runner_"))
+        self._remove_stale()
+        self.work = Path(tempfile.mkdtemp(prefix=f"{self.PREFIX}{os.getpid()}_"))
         self.proc = None
         self.lock = threading.Lock()
         self.started = 0
         self.start_s = 0.0
+
+    @classmethod
+    def _remove_stale(cls) -> None:
+        """Remove the folders of runners whose worker process is gone (killed before it could)."""
+        for d in Path(tempfile.gettempdir()).glob(f"{cls.PREFIX}*_*"):
+            try:
+                pid = int(d.name[len(cls.PREFIX):].split("_")[0])
+                os.kill(pid, 0)
+            except ValueError:
+                continue
+            except ProcessLookupError:
+                shutil.rmtree(d, ignore_errors=True)
+            except PermissionError:  # another user's process: alive
+                continue
 
     def _start(self) -> None:
         root = str(Path(__file__).resolve().parent.parent)  # the harness this worker runs
@@ -498,7 +524,7 @@ class GuardedRunner:
         t0 = time.perf_counter()
         with open(self.log_path, "wb") as log:
             self.proc = subprocess.Popen([sys.executable, "-c", "from harness.sweep import runner_main; runner_main()",
-                                          str(self.work / f"child_{self.started}")],
+                                          str(self.work / f"child_{self.started}"), str(os.getpid())],
                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, env=env,
                                          start_new_session=True)
         try:
@@ -702,13 +728,14 @@ def _check_out(spec: SweepSpec, out: Path) -> tuple[list, set]:
                             f"differ: {_one_line(json.dumps(old), 200)}); give another --out")
     elif runs_path.exists():
         raise SpecError(f"--out {out}: has a runs.csv but no sweep.json; give another --out")
-    meta_path.write_text(json.dumps(meta, indent=2))
-    (out / "spec.toml").write_text(spec.source)
     rows = []
     if runs_path.exists():
         header, rows = read_runs(runs_path)
         if header and header != columns(spec):
             raise SpecError(f"--out {out}: its runs.csv has other columns; give another --out")
+    meta_path.write_text(json.dumps(meta, indent=2))
+    (out / "spec.toml").write_text(spec.source)
+    if runs_path.exists():
         # rewrite it whole, without a line an interruption may have cut short
         with open(runs_path, "w", newline="") as fh:
             w = csv.writer(fh)
@@ -725,11 +752,19 @@ def _start_client(scheduler: str | None, workers: int | None):
 
     if scheduler:
         try:
-            return Client(scheduler, timeout="30s"), None
+            return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise SpecError(f"--scheduler {scheduler}: cannot connect ({_one_line(exc, 200)})") from None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    # the worker processes start with SIGINT ignored: Ctrl-C at a terminal reaches the whole
+    # process group, and it is this process that stops the sweep (and then the cluster)
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, old)
     return Client(cluster), cluster
 
 

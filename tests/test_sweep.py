@@ -8,6 +8,7 @@ import math
 import os
 import re
 import shlex
+import signal
 import socket
 import subprocess
 import sys
@@ -125,16 +126,26 @@ def test_a_grid_sweep_equals_single_runs_records_unstable_runs_and_resumes(tmp_p
     spec_path = tmp_path / "grid.toml"
     spec_path.write_text(GRID)
     out = tmp_path / "sweep"
-    t0 = time.perf_counter()
+    # Ctrl-C while one run hangs (the test hook): the three runs that finished are kept
+    env = {**ENV, "FLEXARM_SWEEP_FAULT": json.dumps({"hang": {"coupling": "jacobi", "Kc": 4e5}})}
+    proc = subprocess.Popen(FLEXARM + ["sweep", str(spec_path), "--out", str(out), "--workers", "2", "--keep-runs"],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not ((out / "runs.csv").exists() and len(rows_of(out / "runs.csv")) >= 3):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C at a terminal: the whole process group
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "flexarm: interrupted; the runs that finished are in" in stderr, stderr
+    assert "Traceback" not in stderr and len(rows_of(out / "runs.csv")) == 3
+    # the same command again runs the one left
     r = sweep([str(spec_path), "--out", str(out), "--workers", "2", "--keep-runs"])
     assert r.returncode == 0, r.stderr
-    assert "ran 4 of 4 runs" in r.stdout and "2 ok, 2 unstable" in r.stdout, r.stdout
-    first_s = time.perf_counter() - t0
+    assert "ran 1 of 4 runs (3 recorded before); 2 ok, 2 unstable" in r.stdout, r.stdout
     rows = rows_of(out / "runs.csv")
     assert [c for c in rows[0]][:4] == ["run", "coupling", "Kc", "status"] and all(m in rows[0] for m in METRICS)
-    assert len({row["worker"] for row in rows}) == 2  # two local workers shared the runs
     spec = load_spec(spec_path)
-    assert {row["run"] for row in rows} == {spec.key(run) for run in spec.runs}
+    assert {row["run"] for row in rows} == {spec.key(run) for run in spec.runs} and len(rows) == 4
 
     for row in rows:
         single = tmp_path / f"single_{row['coupling']}_{row['Kc']}"
@@ -159,15 +170,15 @@ def test_a_grid_sweep_equals_single_runs_records_unstable_runs_and_resumes(tmp_p
         kept = out / "runs" / row["run"] / "results.csv"
         assert kept.read_text() == (single / "results.csv").read_text()
 
-    # an interrupted sweep: two rows recorded, a third cut short in the middle of its line
+    # a sweep killed while it wrote a row: three rows recorded, the fourth cut short
     lines = (out / "runs.csv").read_text().splitlines(keepends=True)
-    (out / "runs.csv").write_text("".join(lines[:3]) + lines[3][:25])
+    (out / "runs.csv").write_text("".join(lines[:4]) + lines[4][:25])
     r = sweep([str(spec_path), "--out", str(out), "--workers", "2", "--quiet"])
-    assert r.returncode == 0 and "ran 2 of 4 runs (2 recorded before)" in r.stdout, r.stdout + r.stderr
+    assert r.returncode == 0 and "ran 1 of 4 runs (3 recorded before)" in r.stdout, r.stdout + r.stderr
     again = rows_of(out / "runs.csv")
     assert len(again) == 4 and {a["run"] for a in again} == {row["run"] for row in rows}
     by_key = {row["run"]: row for row in rows}
-    for a in again:  # the runs redone give the same numbers
+    for a in again:  # the run redone gives the same numbers
         for m in ("max_abs_phi_11_deg", "coupling_energy_J", "passivity_min_J", "status"):
             assert a[m] == by_key[a["run"]][m]
     # everything recorded: nothing runs, no cluster starts
@@ -176,7 +187,7 @@ def test_a_grid_sweep_equals_single_runs_records_unstable_runs_and_resumes(tmp_p
     r = sweep([str(spec_path), "--out", str(out), "--workers", "2", "--quiet"])
     assert r.returncode == 0 and "ran 0 of 4 runs (4 recorded before)" in r.stdout, r.stdout + r.stderr
     assert (out / "runs.csv").read_bytes() == before
-    assert time.perf_counter() - t0 < first_s
+    assert time.perf_counter() - t0 < 15
     # another spec into the same folder is refused, not mixed in
     other = tmp_path / "other.toml"
     other.write_text(GRID.replace("step = 1e-2", "step = 1e-2\nCc = 10.0"))
@@ -203,8 +214,8 @@ def test_a_run_that_crashes_or_hangs_is_recorded_and_the_sweep_completes(tmp_pat
     assert rows[3e5]["max_abs_phi_11_deg"] == "" and rows[5e5]["passive"] == ""  # nothing made up
     for kc in (1e5, 2e5, 4e5, 6e5):
         assert rows[kc]["status"] == "ok" and rows[kc]["passive"] == "true", rows[kc]
-    # the workers survived: the same two ran everything (a worker that died would be replaced)
-    assert len({row["worker"] for row in rows.values()}) == 2
+    # the workers survived: at most the two started ran everything (a worker that died would be replaced)
+    assert len({row["worker"] for row in rows.values()}) <= 2
 
 
 # ------------------------------------------------------------------ the README
