@@ -372,11 +372,23 @@ def _one_line(text: str, limit: int = 400) -> str:
 
 
 def row_from_summary(summary: dict) -> dict:
-    """The metric columns of ``runs.csv`` from a run's ``summary.json`` content."""
-    return {"max_abs_phi_11_deg": summary["max_abs_phi_deg"]["phi[1,1]"],
-            "max_tip_error_m": max(summary["max_tip_error_m"].values()),
-            "coupling_energy_J": summary["coupling_energy_J"], "passivity_min_J": summary["passivity_min_J"],
-            "run_time_s": summary["run_time_s"], "passive": summary["passive"], "end_time_s": summary["stop_time"]}
+    """The metric columns of ``runs.csv`` from a run's ``summary.json`` content (a value that is
+    not finite is left out: an empty cell, never ``nan``)."""
+    row = {"max_abs_phi_11_deg": summary["max_abs_phi_deg"]["phi[1,1]"],
+           "max_tip_error_m": max(summary["max_tip_error_m"].values()),
+           "coupling_energy_J": summary["coupling_energy_J"], "passivity_min_J": summary["passivity_min_J"],
+           "run_time_s": summary["run_time_s"], "passive": summary["passive"], "end_time_s": summary["stop_time"]}
+    return {k: v for k, v in row.items() if isinstance(v, bool) or math.isfinite(v)}
+
+
+def _finite_part(result):
+    """The rows of a results array before the first one with a value that is not finite (the
+    row on which a diverging run was stopped)."""
+    import numpy as np
+
+    values = result.view((float, len(result.dtype.names))) if len(result) else np.empty((0, 1))
+    bad = np.flatnonzero(~np.all(np.isfinite(values), axis=1))
+    return result[:bad[0]] if bad.size else result
 
 
 def execute_run(scenario: str, settings: dict, systems, work_dir, keep: bool = False) -> dict:
@@ -399,15 +411,15 @@ def execute_run(scenario: str, settings: dict, systems, work_dir, keep: bool = F
         row.update(row_from_summary(summary), status="ok", message="")
     except CoSimulationError as exc:
         row.update(status="unstable" if isinstance(exc, CoSimulationUnstable) else "failed", message=_one_line(exc))
-        result = exc.result
+        result = None if exc.result is None else _finite_part(exc.result)
+        path = run_dir / "summary.json"
+        failure = json.loads(path.read_text()) if path.is_file() else {}  # run_scenario's record of it
+        row["run_time_s"] = failure.get("run_time_s", time.perf_counter() - t0)
         if result is not None and len(result):
             opts = {k: v for k, v in kw.items() if k not in ("step", "coupling", "output_interval")}
-            summary = summarize(result, make_scenario(scenario, **opts), time.perf_counter() - t0)
+            summary = {**summarize(result, make_scenario(scenario, **opts), row["run_time_s"]), **failure}
             row.update(row_from_summary(summary))
-            (run_dir / "summary.json").write_text(json.dumps({**summary, "failed": True, "status": row["status"],
-                                                              "error": str(exc)}, indent=2))
-        else:
-            row["run_time_s"] = time.perf_counter() - t0
+            path.write_text(json.dumps({**summary, "status": row["status"]}, indent=2))
     except Exception as exc:  # a run must not take the sweep down; say what happened
         row.update(status="failed", message=_one_line(f"{type(exc).__name__}: {exc}"),
                    run_time_s=time.perf_counter() - t0)
