@@ -4,8 +4,10 @@ The task: the straight scenario (2 s) through the interface system at 1e-2 s, th
 arm, over a grid of 8 virtual stiffnesses x 8 payloads (64 runs). Each worker count runs the
 whole sweep into a fresh folder (:func:`harness.sweep.run_sweep`, no figures) and prints
 
-* the wall time end to end (cluster start included) and of the runs alone (first submission to
-  the last row written), and the speed-up of 2 workers over 1 for both;
+* the wall time end to end, of the cluster start, of the warm-up (every worker starting its
+  run process and building and extracting the FMUs, all at once) and of the runs alone (first
+  submission to the last row written), and the speed-up of 2 workers over 1 for the runs and
+  end to end;
 * where a worker's time went, per run: inside ``run_scenario`` (the run itself, as its
   ``run_time_s``; the first run of each run process includes building and extracting the
   FMUs, printed apart), and the overhead outside it: starting the guarded run process,
@@ -47,10 +49,13 @@ def one_sweep(spec, workers: int) -> dict:
     prepare = sum(t["prepare_s"] or 0.0 for t in tasks)
     task = sum(t["task_s"] for t in tasks)
     busy = workers * stats["wall_s"]
+    warm = stats["warm_up"]
     stats.update(n=n, per_run_s=run / n, start_per_run_s=start / n, prepare_per_run_s=prepare / n,
                  handoff_per_run_s=(task - run - start) / n, scheduling_per_run_s=(busy - task) / n,
                  overhead_per_run_s=(busy - run) / n, workers_seen=len({t["worker"] for t in tasks}),
-                 starts=sum(1 for t in tasks if t["start_s"]), prepare_once_s=[t["prepare_s"] for t in tasks if t["prepare_s"]])
+                 starts=sum(1 for t in tasks if t["start_s"]),
+                 warm_start_s=[w["start_s"] for w in warm], warm_prepare_s=[w["prepare_s"] for w in warm],
+                 warm_per_run_s=workers * stats["warm_up_s"] / n)
     bad = {k: v for k, v in stats["counts"].items() if k != "ok" and v}
     if bad:
         raise SystemExit(f"{workers} worker(s): not every run was ok: {bad}")
@@ -87,14 +92,16 @@ def main(argv=None) -> int:
     for w in args.workers:
         s = one_sweep(spec, w)
         results[w] = s
-        print(f"\n{w} worker(s), {s['workers_seen']} used: {s['end_to_end_s']:.2f} s end to end "
-              f"(cluster start {s['start_s']:.2f} s), runs {s['wall_s']:.2f} s")
-        print(f"  per run: {1e3 * s['per_run_s']:.1f} ms in run_scenario (of which FMU build and extraction, once "
-              f"per run process, {1e3 * s['prepare_per_run_s']:.1f}); overhead outside it "
-              f"{1e3 * s['overhead_per_run_s']:.1f} ms = run process start {1e3 * s['start_per_run_s']:.1f} "
-              f"+ hand-off {1e3 * s['handoff_per_run_s']:.1f} + scheduling {1e3 * s['scheduling_per_run_s']:.1f}")
-        print(f"  once per run process ({s['starts']}): start {s['start_per_run_s'] * s['n'] / max(s['starts'], 1):.2f} s, "
-              "build and extraction " + ", ".join(f"{v:.2f} s" for v in s["prepare_once_s"]))
+        print(f"\n{w} worker(s), {s['workers_seen']} used: {s['end_to_end_s']:.2f} s end to end = cluster start "
+              f"{s['start_s']:.2f} s + warm-up {s['warm_up_s']:.2f} s + runs {s['wall_s']:.2f} s (+ the rest: "
+              "reading the spec, closing the cluster)")
+        print("  warm-up per worker: run process start " + ", ".join(f"{v:.2f} s" for v in s["warm_start_s"])
+              + "; FMU build and extraction " + ", ".join(f"{v:.2f} s" for v in s["warm_prepare_s"]))
+        print(f"  per run: {1e3 * s['per_run_s']:.1f} ms in run_scenario; overhead outside it "
+              f"{1e3 * s['overhead_per_run_s']:.1f} ms = hand-off to the run process and back "
+              f"{1e3 * s['handoff_per_run_s']:.1f} + scheduling {1e3 * s['scheduling_per_run_s']:.1f}"
+              + (f" + run process restarts {1e3 * s['start_per_run_s']:.1f}" if s["starts"] else "")
+              + f"; the warm-up spread over the runs: {1e3 * s['warm_per_run_s']:.1f} ms of worker time each")
     if 1 in results and 2 in results:
         a, b = results[1], results[2]
         print(f"\nspeed-up of 2 workers over 1: {a['wall_s'] / b['wall_s']:.2f} (runs), "

@@ -484,7 +484,12 @@ def runner_main() -> None:
         while True:
             request = _receive(0)
             prepared = dict(systems.prepare_s)
-            out = execute_run(request["scenario"], request["settings"], systems, work, request.get("keep", False))
+            if "prepare" in request:  # build and extract ahead of the runs
+                for n_segments, discretization, kind in request["prepare"]:
+                    systems.get(n_segments, discretization, kind)
+                out = {}
+            else:
+                out = execute_run(request["scenario"], request["settings"], systems, work, request.get("keep", False))
             out["prepare_s"] = sum(v for k, v in systems.prepare_s.items() if k not in prepared)
             _send(reply, out)
     except (EOFError, BrokenPipeError):
@@ -581,6 +586,24 @@ class GuardedRunner:
         with self.lock:
             return self._run(scenario, settings, timeout, keep)
 
+    def warm_up(self, systems, timeout: float = 300.0) -> dict:
+        """Start the child if needed and have it build and extract ``systems`` (a list of
+        ``(n_segments, discretization, kind)``): ``{"start_s", "prepare_s"}``. A failure here is
+        only reported; the runs then start the child themselves."""
+        with self.lock:
+            start_s = 0.0
+            try:
+                if self.proc is None or self.proc.poll() is not None:
+                    self._stop()
+                    self._start()
+                    start_s = self.start_s
+                _send(self.proc.stdin.fileno(), {"prepare": list(systems)})
+                out = _receive(self.proc.stdout.fileno(), time.monotonic() + timeout)
+            except (RuntimeError, TimeoutError, EOFError, BrokenPipeError, pickle.UnpicklingError) as exc:
+                self._stop()
+                return {"start_s": start_s, "prepare_s": 0.0, "error": _one_line(exc) or type(exc).__name__}
+            return {"start_s": start_s, "prepare_s": out.get("prepare_s", 0.0)}
+
     def _run(self, scenario, settings, timeout, keep):
         start_s = 0.0
         if self.proc is None or self.proc.poll() is not None:
@@ -629,22 +652,35 @@ def _close_runners() -> None:
         r.close()
 
 
-def run_on_worker(scenario: str, settings: dict, timeout: float, keep: bool = False) -> dict:
-    """The Dask task: one run through this worker thread's :class:`GuardedRunner`.
-
-    Returns ``{"row", "files", "prepare_s", "start_s", "task_s", "worker"}``: the row's
-    status, message and metrics, the kept files, the time (s) spent building and extracting
-    FMUs and starting the run process for this run, the task's wall time, and the worker."""
+def _runner() -> GuardedRunner:
+    """This worker thread's runner (made on first use)."""
     import atexit
 
-    t0 = time.perf_counter()
     runner = getattr(_LOCAL, "runner", None)
     if runner is None:
         runner = _LOCAL.runner = GuardedRunner()
         if not _ALL_RUNNERS:
             atexit.register(_close_runners)
         _ALL_RUNNERS.append(runner)
-    out = runner.run(scenario, settings, timeout, keep)
+    return runner
+
+
+def warm_up_worker(systems) -> dict:
+    """The Dask task sent to each worker before the runs: start its run process and build and
+    extract ``systems`` there (:meth:`GuardedRunner.warm_up`), all workers at once."""
+    out = _runner().warm_up(systems)
+    out["worker"] = f"{os.uname().nodename}:{os.getpid()}"
+    return out
+
+
+def run_on_worker(scenario: str, settings: dict, timeout: float, keep: bool = False) -> dict:
+    """The Dask task: one run through this worker thread's :class:`GuardedRunner`.
+
+    Returns ``{"row", "files", "prepare_s", "start_s", "task_s", "worker"}``: the row's
+    status, message and metrics, the kept files, the time (s) spent building and extracting
+    FMUs and starting the run process for this run, the task's wall time, and the worker."""
+    t0 = time.perf_counter()
+    out = _runner().run(scenario, settings, timeout, keep)
     out["task_s"] = time.perf_counter() - t0
     out["worker"] = f"{os.uname().nodename}:{os.getpid()}"
     return out
@@ -760,6 +796,7 @@ def _check_out(spec: SweepSpec, out: Path) -> tuple[list, set]:
 def _start_client(scheduler: str | None, workers: int | None):
     import logging
 
+    import dask
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
@@ -772,8 +809,11 @@ def _start_client(scheduler: str | None, workers: int | None):
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
+        # the runs happen in the workers' child processes: profiling the workers' own threads
+        # (every 10 ms by default) would only take CPU from them
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   silence_logs=logging.ERROR)
     finally:
         if main:
             signal.signal(signal.SIGINT, old)
@@ -808,9 +848,11 @@ def run_sweep(spec: SweepSpec, out_dir, *, scheduler: str | None = None, workers
     Returns
     -------
     dict
-        ``{"total", "done_before", "ran", "counts" (per status), "wall_s" (of the runs),
-        "start_s" (cluster start), "tasks" (per run: key, status, run_time_s, task_s,
-        prepare_s, start_s, worker), "figures"}``.
+        ``{"total", "done_before", "ran", "counts" (per status), "start_s" (cluster start),
+        "warm_up_s" and "warm_up" (every worker starting its run process and building and
+        extracting the FMUs; per worker: start_s, prepare_s, worker), "wall_s" (from the first
+        run submitted to the last row written), "tasks" (per run: key, status, run_time_s,
+        task_s, prepare_s, start_s, worker), "figures"}``.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -820,7 +862,8 @@ def run_sweep(spec: SweepSpec, out_dir, *, scheduler: str | None = None, workers
     todo = list({spec.key(r): r for r in todo}.values())
     header = columns(spec)
     stats = {"total": len({spec.key(r) for r in spec.runs}), "done_before": len(done), "ran": 0,
-             "counts": {s: 0 for s in STATUSES}, "wall_s": 0.0, "start_s": 0.0, "tasks": [], "figures": []}
+             "counts": {s: 0 for s in STATUSES}, "wall_s": 0.0, "start_s": 0.0, "warm_up_s": 0.0, "warm_up": [],
+             "tasks": [], "figures": []}
     for r in old_rows:
         if r.get("run") in {spec.key(x) for x in spec.runs} and r.get("status") in stats["counts"]:
             stats["counts"][r["status"]] += 1
@@ -833,6 +876,20 @@ def run_sweep(spec: SweepSpec, out_dir, *, scheduler: str | None = None, workers
     return stats
 
 
+def systems_of(spec: SweepSpec, runs) -> list:
+    """The ``(n_segments, discretization, kind)`` of the systems that ``runs`` need."""
+    from harness.scenarios import SCHEMES
+
+    out = []
+    for run in runs:
+        st = spec.settings(run)
+        key = (int(st.get("segments", 4)), st.get("discretization", "paper"),
+               SCHEMES[st.get("coupling", "gauss-seidel")][0])
+        if key not in out:
+            out.append(key)
+    return out
+
+
 def _run_all(spec, out, header, todo, stats, scheduler, workers, keep_runs, progress):
     from dask.distributed import as_completed
 
@@ -843,6 +900,18 @@ def _run_all(spec, out, header, todo, stats, scheduler, workers, keep_runs, prog
     futures = {}
     try:
         tag = os.urandom(4).hex()
+        # every worker starts its run process and builds and extracts the FMUs, all at once
+        if not client.scheduler_info()["workers"]:
+            try:
+                client.wait_for_workers(1, timeout=120)
+            except TimeoutError:
+                raise SpecError(f"--scheduler {scheduler}: no worker joined within 120 s") from None
+        t_warm = time.perf_counter()
+        warm = [client.submit(warm_up_worker, systems_of(spec, todo), workers=[addr], allow_other_workers=False,
+                              key=f"flexarm-warm-up-{i}-{tag}", pure=False)
+                for i, addr in enumerate(client.scheduler_info()["workers"])]
+        stats["warm_up"] = client.gather(warm)
+        stats["warm_up_s"] = time.perf_counter() - t_warm
         for run in todo:
             key = spec.key(run)
             f = client.submit(run_on_worker, spec.scenario, spec.settings(run), spec.timeout, keep_runs,
