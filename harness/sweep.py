@@ -72,7 +72,7 @@ class SpecError(ValueError):
 #: ``SCALAR_PARAMETERS``) are numbers, per-link ones also a list with a value per link.
 OPTIONS = {"coupling": "choice", "step": "number", "stop_time": "number", "output_interval": "number",
            "segments": "integer", "discretization": "choice", "Kc": "number", "Cc": "number",
-           "T_task": "number", "elbow": "integer"}
+           "T_task": "number", "elbow": "integer", "integrator": "choice", "tolerance": "number"}
 #: Top-level keys of a spec.
 TOP_KEYS = ("scenario", "timeout", "fixed", "grid", "sample")
 #: Default time limit of one run (s).
