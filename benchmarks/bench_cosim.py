@@ -103,7 +103,7 @@ def main(argv=None):
                 result = cosimulate(ssp, args.stop_time, args.step, coupling=base,
                                     output_interval=max(1e-3, args.step), monitor=energy_monitor(Kc=sc.Kc),
                                     timings=timings)
-                # the energy checks of the run (issue 6): passivity observer and coupling energy
+                # the energy checks of the run: passivity observer and coupling energy
                 checks = [ck.check_cosim_passivity(result), ck.check_system_balance(result, limit=1e-4)]
                 walls.append(time.perf_counter() - t0)
             finally:

@@ -3,12 +3,12 @@
 Prints, for n_segments = 4 .. 256 per link, the cost of one right-hand-side
 evaluation (library) and the wall time per simulated second of free vibration
 through the FMU (fmpy FMU2Slave, communication step 1e-3 s, the FMU's
-default integrator LSODA unless --integrator), with the growth exponents fitted over the table. Where 1 s would
+default integrator auto unless --integrator), with the growth exponents fitted over the table. Where 1 s would
 take longer than --budget seconds of wall time, the run stops there and the
 figure is the measured wall time divided by the simulated time reached (marked
 "*"). Ratios are against n_segments = 4 in the same run.
 
-    python benchmarks/bench_plant.py [--budget 60] [--max-segments 256] [--integrator RADAU5]
+    python benchmarks/bench_plant.py [--budget 60] [--max-segments 256] [--integrator BDF5]
 """
 from __future__ import annotations
 
@@ -56,7 +56,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--budget", type=float, default=60.0, help="wall seconds per FMU run (default 60)")
     ap.add_argument("--max-segments", type=int, default=256)
-    ap.add_argument("--integrator", default="LSODA", help="the plant FMU's integrator (default: its default)")
+    ap.add_argument("--integrator", default="auto", help="the plant FMU's integrator (default: its default, auto)")
     args = ap.parse_args(argv)
     Ns = [N for N in (4, 8, 16, 32, 64, 128, 256) if N <= args.max_segments]
     rows = []

@@ -1,7 +1,7 @@
 """The plant's right-hand side, its DOPRI5 and RADAU5 step integrators, its ledger terms
 and the controller's law, compiled with numba.
 
-Why: a communication step of the interface system (issue 6) is integrated with
+Why: a communication step of the interface system is integrated with
 hundreds of right-hand sides (about 340 per 1e-2 s at tolerance 1e-8: the chain's
 highest modes set the step, and while a joint slides so does its friction state,
 eq. 12, which relaxes at ``k_f |dtheta| / tau_L``, up to 3e4 1/s), and in numpy each

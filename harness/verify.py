@@ -654,8 +654,8 @@ def _coupling_energy(futures, S, checks):
 
 
 def _schemes(futures, S, checks):
-    """Every scheme against the monolithic reference (issue 6's table), its largest passive step,
-    and the interface schemes against issue 6's criteria at 1e-3 s on both scenarios."""
+    """Every scheme against the monolithic reference, its largest passive step,
+    and the interface schemes against the accuracy criteria at 1e-3 s on both scenarios."""
     from harness.coupling_study import scheme_errors
     from harness.scenarios import SCHEMES
 
@@ -688,7 +688,7 @@ def _schemes(futures, S, checks):
                                "from": "passivity observer, pose held (section 4b)"}
         else:
             # passive alone cannot fail here (the observer comes from the plant's own ledger): what is
-            # checked is the largest step at which the scheme is both passive and within issue 6's
+            # checked is the largest step at which the scheme is both passive and within the
             # accuracy (max |phi_11| within 1 %, tip within 0.1 mm), and that the scan is monotone
             mine = sorted((r for r in rows if r["scheme"] == scheme and r["scenario"] == "straight"),
                           key=lambda r: r["step_s"])

@@ -105,7 +105,7 @@ def pin_scipy_uarray_error() -> None:
     ``BackendNotImplementedError`` while that type is still among the garbage being
     cleared (valgrind: "Invalid read ... free'd by globals_free"; measured: SIGSEGV
     "Garbage-collecting" at exit of the native C host in 3 to 10 runs in 100, with and
-    without the numba kernels, before and after this project's issue 6 changes). A
+    without the numba kernels). A
     reference that is never released keeps the type alive through finalization, so
     the collector does not free it at all (it is leaked at exit instead). Idempotent.
     """
