@@ -1,11 +1,18 @@
-"""The thin, shared FMI glue of the flexarm slaves (pythonfmu, FMI 2.0 co-simulation).
+"""The shared FMI glue of the flexarm slaves, independent of the FMI version.
 
-What it adds to :class:`pythonfmu.Fmi2Slave`:
+:class:`ModelSlave` is everything a flexarm slave needs from FMI that does not
+depend on the FMI version; the slave classes (:mod:`.flexible_arm`,
+:mod:`.energy_controller`) build on it, and one adapter per version binds it to
+a tool: :class:`fmu_src.slaves._fmi2.Fmi2Adapter` (pythonfmu, FMI 2.0) and
+:class:`fmu_src.slaves._fmi3.Fmi3Adapter` (pythonfmu3, FMI 3.0). A built FMU's
+class is ``class FlexibleArm(FlexibleArmModel, Fmi2Adapter)`` (or the FMI 3.0
+twin), so both versions run the same slave code. Nothing here imports pythonfmu
+or pythonfmu3. What it adds:
 
-* array variables (``L[1]``, ``phi[2,3]``) registered from numpy arrays, with
-  units and descriptions;
-* ``UnitDefinitions`` and a correct ``ModelStructure/InitialUnknowns`` in the
-  model description, so ``fmpy validate`` reports no problem;
+* array variables registered from numpy arrays, with units and descriptions
+  (FMI 2.0: one scalar per element, ``L[1]``, ``phi[2,3]``; FMI 3.0: one array
+  variable ``phi`` of dimensions ``n_links x n_segments``), and one buffer that
+  serves every get/set of Reals with a numpy gather or scatter;
 * no Python exception ever leaves a callback. pythonfmu turns one into
   fmi2Fatal and frees the Python instance, after which a further call on it can
   crash the host. Here every callback that pythonfmu calls catches what it
@@ -32,11 +39,26 @@ import json
 import math
 import sys
 import traceback
-from xml.etree.ElementTree import Element, SubElement
+from enum import IntEnum
 
 import numpy as np
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
-from pythonfmu.enums import Fmi2Status
+
+
+class Status(IntEnum):
+    """The status codes, the same numbers in FMI 2.0 and 3.0 (pythonfmu's and pythonfmu3's logs
+    take these: they read the number and the name)."""
+    ok = 0
+    warning = 1
+    discard = 2
+    error = 3
+    fatal = 4
+
+
+class DefaultExperiment:
+    """A model's default experiment (the attributes pythonfmu and pythonfmu3 read)."""
+
+    def __init__(self, start_time=None, stop_time=None, step_size=None, tolerance=None):
+        self.start_time, self.stop_time, self.step_size, self.tolerance = start_time, stop_time, step_size, tolerance
 
 #: SI units used by the slaves, as exponents of the FMI base units.
 UNITS = {
@@ -131,13 +153,13 @@ def _never_raises(fallback):
                 # leaves the state as it was), and the interruption goes back to the host.
                 _thread.interrupt_main()
                 try:
-                    self.log(f"{method.__name__} interrupted (Ctrl-C): nothing was done", Fmi2Status.error)
+                    self.log(f"{method.__name__} interrupted (Ctrl-C): nothing was done", Status.error)
                 except Exception:  # noqa: BLE001
                     pass
                 return fallback(self, *args)
             except Exception as exc:  # noqa: BLE001 - nothing may escape into pythonfmu
                 try:
-                    self.log(f"{method.__name__} failed: {exc}", Fmi2Status.error)
+                    self.log(f"{method.__name__} failed: {exc}", Status.error)
                 except Exception:  # noqa: BLE001
                     pass
                 return fallback(self, *args)
@@ -153,14 +175,34 @@ def _values(kind):
     return lambda self, vrs, *rest: [kind] * len(vrs)
 
 
+def _as_float(v) -> float:
+    """``float(v)``, NaN for what is not a number (refused when initialization ends)."""
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
 #: The phases of an instance the slave keeps track of (the FMI 2.0 states it needs).
 PHASES = ("instantiated", "initialization", "step", "terminated")
 #: Smallest communication step, relative to max(1 s, |t|) (as fmu_src.plant.MIN_RELATIVE_STEP).
 MIN_RELATIVE_STEP = 1e-12
 
 
-class ModelSlave(Fmi2Slave):
-    """Base of the flexarm slaves: array variables, units, guarded calls."""
+class ModelSlave:
+    """Base of the flexarm slaves: array variables, units, guarded calls (no FMI version).
+
+    The adapter that follows it in a slave's bases provides ``register_variable``, ``vars``,
+    ``log`` (pythonfmu's or pythonfmu3's) and these (not defined here, so that the adapter's
+    come first):
+
+    * ``_register_real(name, causality, unit, description, shape)``: register the FMI
+      variable(s) of the Real array ``name`` (backing array ``self._arrays[name]``) and return
+      ``[(value reference, flat indices into the array)]``;
+    * ``_register_attribute(name, kind, description)``: register the fixed Integer (``kind``
+      int) or String parameter stored in attribute ``name``;
+    * ``_super_get_real`` / ``_super_set_real``: the tool's own per-variable get and set of Reals.
+    """
 
     author = "flexarm"
     license = "MIT"
@@ -193,6 +235,7 @@ class ModelSlave(Fmi2Slave):
         self._fixed: set = set()  # names of the fixed parameters (arrays and attributes)
         self.phase = "instantiated"
         self.start_time = 0.0
+        self._awaiting_first_step = False
 
     # ---------------------------------------------------------- declaration
     def declare(self, name: str, causality: str, start, unit: str = "1", description: str = "",
@@ -206,18 +249,8 @@ class ModelSlave(Fmi2Slave):
         self._arrays[name] = arr
         if causality == "parameter":
             self._fixed.add(name)
-        caus = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
-                "output": Fmi2Causality.output}[causality]
-        var = {"parameter": Fmi2Variability.fixed, "input": Fmi2Variability.continuous,
-               "output": Fmi2Variability.continuous}[causality]
-        for flat, (fmi_name, idx) in enumerate(index_names(name, shape)):
-            desc = description if not idx else f"{description}, {fmi_name}"
-            getter = self._output_getter(name, idx) if causality == "output" else self._getter(name, idx)
-            v = Real(fmi_name, causality=caus, variability=var, description=desc,
-                     getter=getter, setter=self._setter(name, idx))
-            self.register_variable(v)
-            self._slots[v.value_reference] = (name, flat, causality == "output")
-            self._units[fmi_name] = unit
+        for vr, flat in self._register_real(name, causality, unit, description, shape):
+            self._slots[vr] = (name, flat, causality == "output")
         self._buffer = None
         self._plans.clear()
         return arr
@@ -227,20 +260,14 @@ class ModelSlave(Fmi2Slave):
         setattr(self, name, start)
         self._scalar_attributes.append(name)
         self._fixed.add(name)
-        self.register_variable(String(name, causality=Fmi2Causality.parameter,
-                                      variability=Fmi2Variability.fixed, description=description,
-                                      getter=lambda: getattr(self, name),
-                                      setter=self._attribute_setter(name, str)))
+        self._register_attribute(name, str, description)
 
     def declare_integer(self, name: str, start: int, description: str = "") -> None:
         """Register a fixed Integer parameter stored in attribute ``name``."""
         setattr(self, name, int(start))
         self._scalar_attributes.append(name)
         self._fixed.add(name)
-        self.register_variable(Integer(name, causality=Fmi2Causality.parameter,
-                                       variability=Fmi2Variability.fixed, description=description,
-                                       getter=lambda: getattr(self, name),
-                                       setter=self._attribute_setter(name, int)))
+        self._register_attribute(name, int, description)
 
     # ------------------------------------------------------ fast exchange
     def _consolidate(self) -> None:
@@ -268,48 +295,44 @@ class ModelSlave(Fmi2Slave):
                 self._consolidate()
             if not all(vr in self._slots for vr in key):
                 return None
-            idx = np.array([self._start[self._slots[vr][0]] + self._slots[vr][1] for vr in key], dtype=np.intp)
+            idx = np.concatenate([self._start[self._slots[vr][0]] + np.atleast_1d(self._slots[vr][1])
+                                  for vr in key]).astype(np.intp) if key else np.zeros(0, np.intp)
             outputs = [self._slots[vr][0] for vr in key if self._slots[vr][2]]
             groups = frozenset(self.output_group.get(name) for name in outputs) if outputs else None
             fixed = next((self.vars[vr].name for vr in key if self._slots[vr][0] in self._fixed), None)
             plan = self._plans[key] = (idx, groups, fixed)
         return plan
 
-    @_never_raises(_values(math.nan))
-    def get_real(self, vrs):
+    def _get_reals(self, vrs):
+        """The values of Real value references ``vrs`` (all elements of an array variable)."""
         plan = self._plan(vrs)
         if plan is None:
-            return super().get_real(vrs)
+            return self._super_get_real(vrs)
         idx, groups, _ = plan
         if groups is not None:
             self._bring_outputs_up_to_date(groups)
         return self._buffer[idx].tolist()
 
-    @_never_raises(_none)
-    def set_real(self, vrs, values):
+    def _set_reals(self, vrs, values):
+        """Set Real value references ``vrs`` (``values``: all elements of an array variable)."""
         plan = self._plan(vrs)
         if plan is None:
-            return super().set_real(vrs, values)
+            return self._super_set_real(vrs, values)
         if plan[2] is not None and not self._initializing:
             return self._refuse_fixed(plan[2])
         try:
             self._buffer[plan[0]] = values
         except (TypeError, ValueError):  # as the per-variable setters: store, refuse later
-            for vr, value in zip(vrs, values):
-                self.vars[vr].setter(value)
+            bad = np.array([_as_float(v) for v in values]) if len(values) == plan[0].size else None
+            if bad is None:
+                raise ValueError(f"{len(values)} values for {plan[0].size} Reals (nothing was set)") from None
+            self._buffer[plan[0]] = bad
         if self._initializing:
             self._dirty = True
 
-    get_integer = _never_raises(_values(0))(Fmi2Slave.get_integer)
-    get_boolean = _never_raises(_values(False))(Fmi2Slave.get_boolean)
-    get_string = _never_raises(_values(""))(Fmi2Slave.get_string)
-    set_integer = _never_raises(_none)(Fmi2Slave.set_integer)
-    set_boolean = _never_raises(_none)(Fmi2Slave.set_boolean)
-    set_string = _never_raises(_none)(Fmi2Slave.set_string)
-
     def _refuse_fixed(self, name: str) -> None:
         self.log(f"{name} is a fixed parameter: it can be set only before fmi2ExitInitializationMode "
-                 "(nothing was set)", Fmi2Status.error)
+                 "(nothing was set)", Status.error)
 
     def _attribute_setter(self, name, kind):
         def set_value(v):
@@ -323,15 +346,18 @@ class ModelSlave(Fmi2Slave):
         return set_value
 
     def _getter(self, name, idx):
+        """Getter of element ``idx`` of array ``name``, or (``idx`` None) of all of it as a list."""
         arrays = self._arrays
+        if idx is None:
+            return lambda: arrays[name].ravel().tolist()
         return lambda: float(arrays[name][idx])
 
     def _output_getter(self, name, idx):
-        arrays = self._arrays
+        get = self._getter(name, idx)
 
         def get_value():
             self._bring_outputs_up_to_date((self.output_group.get(name),))
-            return float(arrays[name][idx])
+            return get()
         return get_value
 
     def _bring_outputs_up_to_date(self, groups) -> None:
@@ -350,7 +376,7 @@ class ModelSlave(Fmi2Slave):
                 try:
                     self.refresh_outputs(group)
                 except Exception as exc:  # noqa: BLE001
-                    self.log(f"computing the outputs failed: {exc!r}", Fmi2Status.error)
+                    self.log(f"computing the outputs failed: {exc!r}", Status.error)
 
     def mark_outputs_stale(self) -> None:
         """The model's state changed: every output group must be recomputed when read."""
@@ -360,6 +386,7 @@ class ModelSlave(Fmi2Slave):
         """Recompute the outputs of ``group`` from the model's state (called lazily)."""
 
     def _setter(self, name, idx):
+        """Setter of element ``idx`` of array ``name``, or (``idx`` None) of all of it from a list."""
         arrays = self._arrays
 
         def set_value(v):
@@ -367,13 +394,21 @@ class ModelSlave(Fmi2Slave):
             # setter never raises into pythonfmu (which would be fmi2Fatal).
             if name in self._fixed and not self._initializing:
                 return self._refuse_fixed(name)
-            try:
-                arrays[name][idx] = float(v)
-            except (TypeError, ValueError):
-                arrays[name][idx] = np.nan
+            if idx is None:
+                values = np.array([_as_float(x) for x in v]) if len(v) == arrays[name].size else None
+                if values is None:
+                    return self.log(f"{name}: {len(v)} values for {arrays[name].size} elements (nothing was set)",
+                                    Status.error)
+                arrays[name][...] = values.reshape(arrays[name].shape)
+            else:
+                arrays[name][idx] = _as_float(v)
             if self._initializing:
                 self._dirty = True
         return set_value
+
+    def model_time(self) -> float:
+        """The model's time (s): the end of the last step, or the start time (subclasses)."""
+        return self.start_time
 
     def value(self, name: str) -> np.ndarray:
         """The backing array of a declared variable."""
@@ -383,7 +418,7 @@ class ModelSlave(Fmi2Slave):
     def fail(self, message: str) -> None:
         """Log ``message`` with status fmi2Error and mark the instance failed."""
         self.failed_message = message
-        self.log(message, Fmi2Status.error)
+        self.log(message, Status.error)
 
     @_never_raises(_none)
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
@@ -406,6 +441,7 @@ class ModelSlave(Fmi2Slave):
             self.fail(f"initialization refused: {exc}")
         self._initializing = False
         self.phase = "step"
+        self._awaiting_first_step = True
 
     @_never_raises(_none)
     def terminate(self):
@@ -416,27 +452,37 @@ class ModelSlave(Fmi2Slave):
         if self.phase != "step":
             why = ("terminated" if self.phase == "terminated"
                    else "not initialized (fmi2ExitInitializationMode comes first)")
-            self.log(f"doStep refused: the instance is {why}", Fmi2Status.error)
+            self.log(f"doStep refused: the instance is {why}", Status.error)
             return False
         if self.failed_message is not None:
             self.log(f"doStep refused at t = {current_time:.9g} s: {self.failed_message}",
-                     Fmi2Status.error)
+                     Status.error)
             return False
         t, h = current_time, step_size
+        if self._awaiting_first_step:
+            self._awaiting_first_step = False
+            if getattr(self, "START_TIME_FROM_FIRST_STEP", False) and math.isfinite(t) and t != self.start_time:
+                # the adapter's tool did not tell the start time: the model starts where the first step does
+                self.start_time = float(t)
+                try:
+                    self.initialize()
+                except Exception as exc:  # noqa: BLE001
+                    self.fail(f"initialization at the start time t = {t!r} s refused: {exc}")
+                    return self.do_step(current_time, step_size)
         if not (math.isfinite(t) and math.isfinite(h) and h >= MIN_RELATIVE_STEP * max(1.0, abs(t))):
             self.log(f"doStep refused: currentCommunicationPoint = {t!r} s and communicationStepSize = {h!r} s "
-                     f"must be finite, with the step at least {MIN_RELATIVE_STEP:g} max(1 s, |t|)", Fmi2Status.error)
+                     f"must be finite, with the step at least {MIN_RELATIVE_STEP:g} max(1 s, |t|)", Status.error)
             return False
         try:
             self.step(current_time, step_size)
             return True
         except (ValueError, ArithmeticError) as exc:  # bad input, integration failure
             self.log(f"doStep at t = {current_time:.9g} s, h = {step_size:g} s failed: {exc}",
-                     Fmi2Status.error)
+                     Status.error)
             return False
         except Exception as exc:  # noqa: BLE001 - a bug: say where
             self.log(f"doStep at t = {current_time:.9g} s, h = {step_size:g} s failed: {exc!r}\n"
-                     f"{traceback.format_exc()}", Fmi2Status.error)
+                     f"{traceback.format_exc()}", Status.error)
             return False
 
     def initialize(self) -> None:  # pragma: no cover - overridden
@@ -474,6 +520,7 @@ class ModelSlave(Fmi2Slave):
         self.start_time = float(state["start_time"])
         self._initializing = self.phase in ("instantiated", "initialization")
         self._dirty = False
+        self._awaiting_first_step = False
         self.restore_model_state(state["model"])
 
     def _checked_state(self, state) -> dict:
@@ -526,30 +573,3 @@ class ModelSlave(Fmi2Slave):
 
     def restore_model_state(self, state) -> None:
         """Inverse of :meth:`model_state` (subclasses)."""
-
-    # ------------------------------------------------------------------ XML
-    def to_xml(self, model_options=None):
-        root = super().to_xml(model_options or {})
-        cs = root.find("CoSimulation")
-        cs.set("canGetAndSetFMUstate", "true")
-        cs.set("canSerializeFMUstate", "true")
-        used = sorted(set(self._units.values()))
-        ud = Element("UnitDefinitions")
-        for u in used:
-            ue = SubElement(ud, "Unit", name=u)
-            SubElement(ue, "BaseUnit", {k: str(v) for k, v in UNITS[u].items()})
-        root.insert(list(root).index(root.find("CoSimulation")) + 1, ud)
-        for sv in root.find("ModelVariables"):
-            unit = self._units.get(sv.get("name"))
-            real = sv.find("Real")
-            if unit is not None and real is not None and unit != "1":
-                real.set("unit", unit)
-        # Outputs are "calculated" (they depend on parameters and the initial
-        # state), so FMI 2.0 requires them in InitialUnknowns.
-        structure = root.find("ModelStructure")
-        outputs = structure.find("Outputs")
-        if outputs is not None:
-            iu = SubElement(structure, "InitialUnknowns")
-            for unknown in outputs:
-                SubElement(iu, "Unknown", index=unknown.get("index"))
-        return root

@@ -1,4 +1,4 @@
-"""FMU slave ``EnergyController``: the control law of :mod:`fmu_src.controller` behind FMI 2.0 CS.
+"""FMU slave ``EnergyController``: the control law of :mod:`fmu_src.controller` behind FMI co-simulation.
 
 The controller has no dynamics of its own: its outputs are a function of its
 inputs (the measured joint and spring angles and rates) and of time. A step
@@ -21,12 +21,11 @@ must match the plant's; each built FMU subclasses this in its own module.
 from __future__ import annotations
 
 import numpy as np
-from pythonfmu.default_experiment import DefaultExperiment
 
 from fmu_src.controller import EnergyController
 from fmu_src.model import ArmModel
 from fmu_src.parameters import LINK_PARAMETERS, ArmParameters, ParameterError
-from fmu_src.slaves._fmi import ModelSlave
+from fmu_src.slaves._fmi import DefaultExperiment, ModelSlave
 from fmu_src.trajectory import TRAJECTORIES, Trajectory
 
 #: Outputs: name -> (unit, description, per).
@@ -54,7 +53,7 @@ CONTROLLER_OUTPUTS = {
 }
 
 
-class EnergyControllerSlave(ModelSlave):
+class EnergyControllerModel(ModelSlave):
     """Energy-based trajectory tracking and vibration control (paper eqs. 13-19)."""
 
     N_LINKS = 2
@@ -112,6 +111,9 @@ class EnergyControllerSlave(ModelSlave):
         self.value("W_ref")[...] = 0.0
         self.value("W_cdamp")[...] = 0.0
 
+    def model_time(self) -> float:
+        return float(self.time)
+
     def model_state(self):
         return {"time": self.time}
 
@@ -161,3 +163,12 @@ class EnergyControllerSlave(ModelSlave):
         v("W_ref")[...] += 0.5 * step_size * (P_ref0 + acts.P_ref)
         v("W_cdamp")[...] += 0.5 * step_size * (P_cd0 + acts.P_cdamp)
         self.time = current_time + step_size
+
+
+def __getattr__(name):
+    # The FMI 2.0 slave class (pythonfmu), made on first use: an FMI 3.0 FMU imports this module
+    # without pythonfmu. Built FMUs name their adapter themselves (harness/build.py).
+    if name == "EnergyControllerSlave":
+        from fmu_src.slaves._fmi2 import fmi2_slave
+        return fmi2_slave(EnergyControllerModel)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,4 +1,4 @@
-"""FMU slave ``FlexibleArm``: the plant of :mod:`fmu_src.plant` behind FMI 2.0 CS.
+"""FMU slave ``FlexibleArm``: the plant of :mod:`fmu_src.plant` behind FMI co-simulation.
 
 The topology (``N_LINKS``, ``N_SEGMENTS``, ``DISCRETIZATION``) is structural: it
 fixes the variable list, so each built FMU subclasses this with its own values
@@ -7,12 +7,11 @@ in a uniquely named module (``FlexibleArm_2x4.py``; see ``harness/build.py``).
 from __future__ import annotations
 
 import numpy as np
-from pythonfmu.default_experiment import DefaultExperiment
 
 from fmu_src.compiled import bdf_carry_problem
 from fmu_src.parameters import LINK_PARAMETERS, SCALAR_PARAMETERS, ArmParameters
 from fmu_src.plant import DEFAULT_MAX_STEPS, METHODS, InterfaceSprings, PlantInputs, PlantSimulator
-from fmu_src.slaves._fmi import ModelSlave
+from fmu_src.slaves._fmi import DefaultExperiment, ModelSlave
 
 #: Outputs: name -> (unit, description, per) with per "link", "spring" or "scalar".
 PLANT_OUTPUTS = {
@@ -62,7 +61,7 @@ def _pairs(x, y) -> np.ndarray:
     return out
 
 
-class FlexibleArmSlave(ModelSlave):
+class FlexibleArmModel(ModelSlave):
     """Planar arm of Hencky bar-chain links (Giorgio and Del Vescovo), exact nonlinear dynamics."""
 
     N_LINKS = 2
@@ -158,6 +157,9 @@ class FlexibleArmSlave(ModelSlave):
         self.plant.advance(step_size, self._inputs())
         self._publish()
 
+    def model_time(self) -> float:
+        return self.start_time if self.plant is None else float(self.plant.t)
+
     def model_state(self):
         p = self.plant
         if p is None:
@@ -244,3 +246,12 @@ class FlexibleArmSlave(ModelSlave):
         v("y_tip")[...] = tips[:, 1]
         for name, value in ledger.items():
             v(name)[...] = value
+
+
+def __getattr__(name):
+    # The FMI 2.0 slave class (pythonfmu), made on first use: an FMI 3.0 FMU imports this module
+    # without pythonfmu. Built FMUs name their adapter themselves (harness/build.py).
+    if name == "FlexibleArmSlave":
+        from fmu_src.slaves._fmi2 import fmi2_slave
+        return fmi2_slave(FlexibleArmModel)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
