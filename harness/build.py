@@ -326,13 +326,16 @@ def system_connections(n_links: int, n_segments: int, kind: str = "torque"):
 
 
 def default_parameters(fmu) -> dict:
-    """``{name: start value}`` of every parameter of an FMU (Real, Integer, String)."""
+    """``{name: start value}`` of every parameter of an FMU (Real, Integer, String; an FMI 3.0
+    array element by element, ``L[1]``, as the FMI 2.0 FMUs name them)."""
     from fmpy import read_model_description
 
+    from harness.fmu_instance import scalar_start_values
+
     out = {}
-    for v in read_model_description(str(fmu)).modelVariables:
-        if v.causality == "parameter" and v.start is not None:
-            out[v.name] = {"Real": float, "Integer": int}.get(v.type, str)(v.start)
+    for name, (v, start) in scalar_start_values(read_model_description(str(fmu))).items():
+        if v.causality == "parameter":
+            out[name] = {"Real": float, "Float64": float, "Integer": int, "Int32": int}.get(v.type, str)(start)
     return out
 
 
@@ -361,22 +364,24 @@ def write_system(plant_fmu, controller_fmu, n_links: int, n_segments: int, path,
 
 def build_system(n_links: int = 2, n_segments: int = 4, discretization: str = "paper",
                  out_dir: str | Path = ".", plant_parameters=None, controller_parameters=None,
-                 stop_time=None, reuse: bool = False, kind: str = "torque") -> dict:
-    """Build both FMUs and ``FlexibleArmSystem_<tag>.ssp``.
+                 stop_time=None, reuse: bool = False, kind: str = "torque", fmi_version: int = 2) -> dict:
+    """Build both FMUs and ``FlexibleArmSystem_<tag>.ssp`` (FMI 3.0: ``..._fmi3.fmu`` and ``..._fmi3.ssp``;
+    the system addresses the FMI 3.0 arrays element by element, as SSP 1.0 has no arrays).
 
     ``reuse=True`` keeps FMUs already in ``out_dir`` (they depend only on the
     topology and the project's sources). Returns the paths as
     ``{"plant": ..., "controller": ..., "ssp": ...}``.
     """
     out_dir = Path(out_dir)
+    fmi_version = check_fmi_version(fmi_version)
     tag = topology_tag(n_links, n_segments, discretization)
-    plant = out_dir / f"FlexibleArm_{tag}.fmu"
-    ctrl = out_dir / f"EnergyController_{tag}.fmu"
+    plant = out_dir / f"FlexibleArm_{tag}{fmi_suffix(fmi_version)}.fmu"
+    ctrl = out_dir / f"EnergyController_{tag}{fmi_suffix(fmi_version)}.fmu"
     if not (reuse and plant.exists()):
-        plant = build_plant(n_links, n_segments, discretization, out_dir)
+        plant = build_plant(n_links, n_segments, discretization, out_dir, fmi_version)
     if not (reuse and ctrl.exists()):
-        ctrl = build_controller(n_links, n_segments, discretization, out_dir)
-    suffix = "" if kind == "torque" else f"_{kind}"
+        ctrl = build_controller(n_links, n_segments, discretization, out_dir, fmi_version)
+    suffix = ("" if kind == "torque" else f"_{kind}") + fmi_suffix(fmi_version)
     ssp = write_system(plant, ctrl, n_links, n_segments, out_dir / f"FlexibleArmSystem_{tag}{suffix}.ssp",
                        plant_parameters, controller_parameters, stop_time, kind)
     return {"plant": plant, "controller": ctrl, "ssp": ssp}

@@ -39,10 +39,10 @@ def _cmd_build(args) -> int:
     from harness.build import build_system
 
     out = _output_folder(args.out)
-    paths = build_system(args.links, args.segments, args.discretization, out)
+    paths = build_system(args.links, args.segments, args.discretization, out, fmi_version=args.fmi_version)
     # The interface system reuses the same two FMUs, connected by their interface variables.
     paths["ssp_interface"] = build_system(args.links, args.segments, args.discretization, out,
-                                          reuse=True, kind="interface")["ssp"]
+                                          reuse=True, kind="interface", fmi_version=args.fmi_version)["ssp"]
     for p in paths.values():
         print(p)
     return 0
@@ -131,6 +131,9 @@ def make_parser() -> argparse.ArgumentParser:
     b.add_argument("--links", type=int, default=2, help="number of links (default 2)")
     b.add_argument("--segments", type=int, default=4, help="bars per link (default 4)")
     b.add_argument("--discretization", choices=DISCRETIZATIONS, default="paper")
+    b.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
+                   help="FMI version of the FMUs (default 2); 3 writes the FMI 3.0 twins, named *_fmi3.fmu "
+                        "and *_fmi3.ssp, which run on flexarm's master and fmpy")
     b.add_argument("--out", default=".", help="output folder (default .)")
     b.set_defaults(func=_cmd_build)
 

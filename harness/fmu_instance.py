@@ -1,6 +1,9 @@
-"""One FMI 2.0 co-simulation instance on fmpy's ``FMU2Slave``, addressed by variable name.
+"""One FMI 2.0 or 3.0 co-simulation instance on fmpy's ``FMU2Slave`` / ``FMU3Slave``, addressed by name.
 
-Knows nothing about arms. It keeps what the FMU logged, turns every non-OK
+Knows nothing about arms. An FMI 3.0 array variable is addressed as a whole
+(``phi``, all its values in row-major order) or element by element as in FMI 2.0
+(``phi[1,2]``, 1-based), so a system and its results read the same in both
+versions. It keeps what the FMU logged, turns every non-OK
 status into :class:`FMUError` (naming the instance, the call, the time and the
 log), and never calls an instance again after fmi2Fatal (pythonfmu frees the
 Python object on fatal, so a further call can crash the host).
@@ -12,18 +15,52 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-from fmpy import platform, read_model_description
+from fmpy import platform, platform_tuple, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.fmi3 import FMU3Slave
 
 from .package import check_fmu, extract
 
 _STATUS = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
 
 
+#: The Real types of both versions.
+REAL_TYPES = ("Real", "Float64")
+
+
+def element_names(variable) -> list[tuple[str, int]]:
+    """``[(name, flat index)]`` of a model variable: itself (index 0) if it is a scalar, else every
+    element of an FMI 3.0 array with fixed dimensions (``phi[1,1]``, ``phi[1,2]``, ... row-major)."""
+    dims = getattr(variable, "dimensions", None) or []
+    if not dims:
+        return [(variable.name, 0)]
+    shape = tuple(int(d.start) if d.start is not None else int(d.variable.start) for d in dims)
+    return [(f"{variable.name}[{','.join(str(k + 1) for k in idx)}]", flat)
+            for flat, idx in enumerate(np.ndindex(*shape))]
+
+
+def scalar_start_values(md) -> dict:
+    """``{scalar or element name: (variable, start text)}`` of the variables with a start value
+    (an FMI 3.0 array's start holds all its values, separated by spaces)."""
+    out = {}
+    for v in md.modelVariables:
+        if v.start is None:
+            continue
+        elements = element_names(v)
+        starts = str(v.start).split() if len(elements) > 1 else [v.start]
+        if len(starts) == 1 and len(elements) > 1:
+            starts = starts * len(elements)
+        for (name, _), start in zip(elements, starts):
+            out[name] = (v, start)
+    return out
+
+
 def _for_this_platform(name: str) -> bool:
-    """Whether an FMU archive member is needed here: all but other platforms' binaries."""
-    return not name.startswith("binaries/") or name.startswith(f"binaries/{platform}/")
+    """Whether an FMU archive member is needed here: all but other platforms' binaries (FMI 2.0 names
+    the platform ``linux64``, FMI 3.0 ``x86_64-linux``)."""
+    return (not name.startswith("binaries/") or name.startswith(f"binaries/{platform}/")
+            or name.startswith(f"binaries/{platform_tuple}/"))
 
 
 class FMUError(RuntimeError):
@@ -66,14 +103,31 @@ class FMUInstance:
             check_fmu(self.path)
             self.unzip_dir = str(extract(self.path, unzip_dir, include=_for_this_platform))
         self.md = read_model_description(str(Path(self.unzip_dir) / "modelDescription.xml"))
+        self.fmi_version = 3 if str(self.md.fmiVersion).startswith("3") else 2
+        self._p = "fmi3" if self.fmi_version == 3 else "fmi2"  # prefix of the call names in messages
+        # every variable by name, and (FMI 3.0) every array element by its FMI 2.0-style name
         self.variables = {v.name: v for v in self.md.modelVariables}
-        self.vr = {n: v.valueReference for n, v in self.variables.items()}
+        self._element = {}  # name -> (value reference, flat index or None for the whole variable, size)
+        for v in self.md.modelVariables:
+            elements = element_names(v)
+            self._element[v.name] = (v.valueReference, None if len(elements) > 1 else 0, len(elements))
+            if len(elements) > 1:
+                for el, flat in elements:
+                    self.variables[el] = v
+                    self._element[el] = (v.valueReference, flat, len(elements))
+        self.vr = {n: e[0] for n, e in self._element.items()}
         self.log: list[str] = []
         self.time: float | None = None
         self._dead = False
         self.new_errors: list[str] = []
-        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                               modelIdentifier=self.md.coSimulation.modelIdentifier,
+        ident = self.md.coSimulation.modelIdentifier
+        if self.fmi_version == 3:
+            self.slave = FMU3Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir, modelIdentifier=ident,
+                                   instanceName=name)
+            self._call("fmi3InstantiateCoSimulation",
+                       lambda: self.slave.instantiate(loggingOn=True, logMessage=self._logger3), check_log=False)
+            return
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir, modelIdentifier=ident,
                                instanceName=name)
         # fmpy's default logger prints; keep the messages instead (the ctypes
         # objects are kept on self so they outlive the instance).
@@ -86,10 +140,18 @@ class FMUInstance:
                    lambda: self.slave.instantiate(loggingOn=True, callbacks=self._callbacks),
                    check_log=False)
 
+    def real_outputs(self) -> list[str]:
+        """The names of the Real outputs, FMI 3.0 arrays element by element (``phi[1,1]``, ...)."""
+        return [el for v in self.md.modelVariables if v.causality == "output" and v.type in REAL_TYPES
+                for el, _ in element_names(v)]
+
     # -------------------------------------------------------------- logging
     def _logger(self, env, instance, status, category, message):
         text = message.decode("utf-8", "replace") if message else ""
         self.log.append(f"[{_STATUS.get(status, status)}] {text}")
+
+    def _logger3(self, env, status, category, message):
+        self._logger(env, None, status, category, message)
 
     def _call(self, what, fn, check_log=True):
         if self._dead:
@@ -123,20 +185,52 @@ class FMUInstance:
                              stop_time: float | None = None) -> None:
         """setupExperiment, enter initialization mode, set the start values."""
         self.time = start_time
-        self._call("fmi2SetupExperiment",
-                   lambda: self.slave.setupExperiment(startTime=start_time, stopTime=stop_time))
-        self._call("fmi2EnterInitializationMode", self.slave.enterInitializationMode)
+        if self.fmi_version == 3:
+            self._call("fmi3EnterInitializationMode",
+                       lambda: self.slave.enterInitializationMode(startTime=start_time, stopTime=stop_time))
+        else:
+            self._call("fmi2SetupExperiment",
+                       lambda: self.slave.setupExperiment(startTime=start_time, stopTime=stop_time))
+            self._call("fmi2EnterInitializationMode", self.slave.enterInitializationMode)
         if start_values:
-            self.set(start_values, call="fmi2Set (start values)")
+            self.set(start_values, call=f"{self._p}Set (start values)")
 
     def exit_initialization(self) -> None:
         """Exit initialization mode; :class:`FMUError` if the FMU logged an error doing it."""
-        self._call("fmi2ExitInitializationMode", self.slave.exitInitializationMode)
+        self._call(f"{self._p}ExitInitializationMode", self.slave.exitInitializationMode)
         if self.new_errors:
-            raise FMUError(self.name, "fmi2ExitInitializationMode", self.time, "error (logged)", self.log)
+            raise FMUError(self.name, f"{self._p}ExitInitializationMode", self.time, "error (logged)", self.log)
+
+    def _real_plan(self, names):
+        """``(value references, number of values, index of each name's value among them or None
+        when they are all of them in order)`` for Real ``names`` (FMI 3.0)."""
+        vrs, offset, index = [], {}, []
+        total = 0
+        for name in names:
+            if name not in self._element:
+                raise KeyError(f"{self.name}: no variable {name!r}")
+            vr, flat, size = self._element[name]
+            if vr not in offset:
+                offset[vr] = total
+                vrs.append(vr)
+                total += size
+            index.extend(range(offset[vr], offset[vr] + size) if flat is None else [offset[vr] + flat])
+        index = np.array(index, dtype=np.intp)
+        return vrs, total, (None if np.array_equal(index, np.arange(total)) else index)
 
     def real_reader(self, names):
-        """A fast ``fmi2GetReal`` of fixed ``names``: a callable returning a new float array."""
+        """A fast ``fmi2GetReal`` (``fmi3GetFloat64``) of fixed ``names``: a callable returning a new float array."""
+        if self.fmi_version == 3:
+            vrs, total, index = self._real_plan(names)
+            vr = (ctypes.c_uint * len(vrs))(*vrs)
+            buf = (ctypes.c_double * total)()
+            view = np.ctypeslib.as_array(buf) if total else np.zeros(0)
+
+            def read3():
+                self._call("fmi3GetFloat64", lambda: self.slave.fmi3GetFloat64(self.slave.component, vr, len(vrs),
+                                                                               buf, total), check_log=False)
+                return view.copy() if index is None else view[index]
+            return read3
         n = len(names)
         vr = (ctypes.c_uint * n)(*[self.vr[k] for k in names])
         buf = (ctypes.c_double * n)()
@@ -149,7 +243,24 @@ class FMUInstance:
         return read
 
     def real_writer(self, names):
-        """A fast ``fmi2SetReal`` of fixed ``names``: a callable taking an array of values."""
+        """A fast ``fmi2SetReal`` (``fmi3SetFloat64``) of fixed ``names``: a callable taking an array of values.
+        (FMI 3.0 sets an array as a whole: writing some of its elements reads the others first.)"""
+        if self.fmi_version == 3:
+            vrs, total, index = self._real_plan(names)
+            vr = (ctypes.c_uint * len(vrs))(*vrs)
+            buf = (ctypes.c_double * total)()
+            view = np.ctypeslib.as_array(buf) if total else np.zeros(0)
+
+            def write3(values):
+                if index is None:
+                    view[:] = values
+                else:
+                    self._call("fmi3GetFloat64", lambda: self.slave.fmi3GetFloat64(
+                        self.slave.component, vr, len(vrs), buf, total), check_log=False)
+                    view[index] = values
+                self._call("fmi3SetFloat64", lambda: self.slave.fmi3SetFloat64(self.slave.component, vr, len(vrs),
+                                                                               buf, total), check_log=False)
+            return write3
         n = len(names)
         vr = (ctypes.c_uint * n)(*[self.vr[k] for k in names])
         buf = (ctypes.c_double * n)()
@@ -161,9 +272,29 @@ class FMUInstance:
                        check_log=False)
         return write
 
-    def set(self, values: dict, call: str = "fmi2SetReal") -> None:
-        """Set variables by name (Real, Integer, Boolean or String)."""
+    def set(self, values: dict, call: str | None = None) -> None:
+        """Set variables by name (Real, Integer, Boolean or String; an FMI 3.0 array by name with
+        a sequence of all its values, or element by element)."""
+        call = call or f"{self._p}Set"
         groups: dict[str, tuple[list, list]] = {}
+        if self.fmi_version == 3:
+            reals = {}
+            for name, val in values.items():
+                if name not in self.variables:
+                    raise KeyError(f"{self.name}: no variable {name!r}")
+                v = self.variables[name]
+                if v.type in REAL_TYPES:
+                    reals[name] = val
+                    continue
+                fn = {"Int32": self.slave.setInt32, "Int64": self.slave.setInt64, "Boolean": self.slave.setBoolean,
+                      "String": self.slave.setString, "Enumeration": self.slave.setInt64}[v.type]
+                if v.type == "String":
+                    val = val.decode() if isinstance(val, bytes) else str(val)
+                self._call(call, lambda fn=fn, vr=v.valueReference, val=val: fn([vr], [val]))
+            if reals:
+                flat = np.concatenate([np.ravel(np.asarray(x, float)) for x in reals.values()])
+                self.real_writer(list(reals))(flat)
+            return
         for name, val in values.items():
             if name not in self.variables:
                 raise KeyError(f"{self.name}: no variable {name!r}")
@@ -179,39 +310,43 @@ class FMUInstance:
             self._call(call, lambda fn=fn, vrs=vrs, vals=vals: fn(vrs, vals))
 
     def get(self, names) -> np.ndarray:
-        """Real values of ``names`` (a list), as an array."""
+        """Real values of ``names`` (a list), as an array (an FMI 3.0 array name gives all its values)."""
+        if self.fmi_version == 3:
+            return self.real_reader(list(names))()
         vrs = [self.vr[n] for n in names]
         return np.array(self._call("fmi2GetReal", lambda: self.slave.getReal(vrs)), float)
 
     def do_step(self, h: float) -> None:
         """fmi2DoStep from the current time over ``h``; raises :class:`FMUError` unless OK."""
         t = self.time
-        self._call("fmi2DoStep", lambda: self.slave.doStep(currentCommunicationPoint=t,
-                                                           communicationStepSize=h))
+        self._call(f"{self._p}DoStep", lambda: self.slave.doStep(currentCommunicationPoint=t,
+                                                                 communicationStepSize=h))
         self.time = t + h
 
     # ------------------------------------------------------------ FMU state
     def get_state(self):
         """fmi2GetFMUstate: an opaque handle to the FMU's complete state (time included)."""
-        return (self._call("fmi2GetFMUstate", self.slave.getFMUState), self.time)
+        return (self._call(f"{self._p}GetFMUstate", self.slave.getFMUState), self.time)
 
     def set_state(self, state) -> None:
         """fmi2SetFMUstate: go back (or forward) to a state from :meth:`get_state`."""
         handle, t = state
-        self._call("fmi2SetFMUstate", lambda: self.slave.setFMUState(handle))
+        self._call(f"{self._p}SetFMUstate", lambda: self.slave.setFMUState(handle))
         self.time = t
 
     def serialize_state(self, state) -> bytes:
         """fmi2SerializeFMUstate: the state as bytes (with its time, 8 bytes in front)."""
         import struct
         handle, t = state
-        return struct.pack("<d", t) + bytes(self._call("fmi2SerializeFMUstate",
+        return struct.pack("<d", t) + bytes(self._call(f"{self._p}SerializeFMUstate",
                                                        lambda: self.slave.serializeFMUState(handle)))
 
     def deserialize_state(self, data: bytes):
         """fmi2DeSerializeFMUstate: a state handle from :meth:`serialize_state`'s bytes."""
         import struct
         t = struct.unpack("<d", data[:8])[0]
+        if self.fmi_version == 3:
+            return (self._call("fmi3DeserializeFMUState", lambda: self.slave.deserializeFMUState(data[8:])), t)
         return (self._call("fmi2DeSerializeFMUstate", lambda: self.slave.deSerializeFMUstate(data[8:])), t)
 
     def close(self) -> None:

@@ -1,7 +1,8 @@
-"""A fixed-step co-simulation master for FMI 2.0 CS systems described by an SSP (knows nothing about arms).
+"""A fixed-step co-simulation master for FMI 2.0 and 3.0 CS systems described by an SSP (knows nothing about arms).
 
 :func:`cosimulate` loads a system from an ``.ssp`` (:mod:`harness.ssp`),
-instantiates every FMU on fmpy's ``FMU2Slave`` (:class:`harness.fmu_instance.FMUInstance`),
+instantiates every FMU on fmpy's ``FMU2Slave`` or ``FMU3Slave`` (:class:`harness.fmu_instance.FMUInstance`;
+FMI 3.0 array elements are named as FMI 2.0 scalars, ``phi[1,2]``, in connections, parameters and results),
 initializes them in the SSP's component order, and steps them with a fixed
 communication step ``h``:
 
@@ -243,8 +244,7 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
                 groups[(con.start_element, con.end_element)][1].append(con.end_connector)
             links = [(src, dst, fmus[src].real_reader(a), fmus[dst].real_writer(b), [f"{src}.{v}" for v in a])
                      for (src, dst), (a, b) in groups.items()]
-            outputs = {c: [v.name for v in fmus[c].md.modelVariables if v.causality == "output"
-                           and v.type == "Real"] for c in names}
+            outputs = {c: fmus[c].real_outputs() for c in names}
             readers = {c: fmus[c].real_reader(outputs[c]) for c in names if outputs[c]}
             rec.columns = ["time"] + [f"{c}.{v}" for c in names for v in outputs[c]]
 

@@ -200,7 +200,20 @@ def check_fmu(path, limits: Limits = LIMITS, label: str | None = None) -> list:
         md.write_bytes(z.read(info))
         root = parse_xml(md, f"{label}: modelDescription.xml", limits)
     variables = root.find("ModelVariables")
-    return [] if variables is None else [sv.get("name") for sv in variables]
+    if variables is None:
+        return []
+    names = []
+    for sv in variables:
+        names.append(sv.get("name"))
+        # an FMI 3.0 array with fixed dimensions: its elements too, named as FMI 2.0 scalars (phi[1,2])
+        dims = [d.get("start") for d in sv.findall("Dimension")]
+        if dims and all(d is not None and d.isdigit() and 0 < int(d) <= limits.xml_bytes for d in dims):
+            import numpy as np
+
+            shape = tuple(int(d) for d in dims)
+            if int(np.prod(shape)) <= limits.xml_bytes:
+                names += [f"{sv.get('name')}[{','.join(str(k + 1) for k in idx)}]" for idx in np.ndindex(*shape)]
+    return names
 
 
 def resolve_source(package: str, component: str, source, folder: Path) -> Path:

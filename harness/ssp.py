@@ -28,7 +28,7 @@ for _p, _u in NS.items():
     ET.register_namespace(_p, _u)
 
 _TYPES = {"Real": "Real", "Integer": "Integer", "Boolean": "Boolean", "String": "String",
-          "Enumeration": "Integer"}
+          "Enumeration": "Integer", "Float64": "Real", "Float32": "Real", "Int32": "Integer", "Int64": "Integer"}
 
 
 def _q(prefix, tag):
@@ -72,6 +72,8 @@ class SystemDescription:
 
 def write_ssp(system: SystemDescription, path) -> Path:
     """Write ``system`` as an SSP 1.0 file at ``path``; the FMUs go into ``resources/``."""
+    from .fmu_instance import element_names
+
     path = Path(path)
     root = ET.Element(_q("ssd", "SystemStructureDescription"), {"version": "1.0", "name": system.name})
     sysel = ET.SubElement(root, _q("ssd", "System"), {"name": system.name})
@@ -82,13 +84,15 @@ def write_ssp(system: SystemDescription, path) -> Path:
                              {"name": cname, "source": f"resources/{Path(fmu).name}",
                               "type": "application/x-fmu-sharedlibrary"})
         conns = ET.SubElement(comp, _q("ssd", "Connectors"))
+        # SSP 1.0 has no arrays: an FMI 3.0 array is one connector per element (phi[1,2]), as in FMI 2.0
         for v in md.modelVariables:
             if v.causality in ("input", "output", "parameter"):
-                c = ET.SubElement(conns, _q("ssd", "Connector"), {"name": v.name, "kind": v.causality})
-                ET.SubElement(c, _q("ssc", _TYPES.get(v.type, "Real")))
+                for name, _ in element_names(v):
+                    c = ET.SubElement(conns, _q("ssd", "Connector"), {"name": name, "kind": v.causality})
+                    ET.SubElement(c, _q("ssc", _TYPES.get(v.type, "Real")))
         params = system.parameters.get(cname, {})
         if params:
-            types = {v.name: v.type for v in md.modelVariables}
+            types = {name: v.type for v in md.modelVariables for name, _ in element_names(v)}
             bindings = ET.SubElement(comp, _q("ssd", "ParameterBindings"))
             binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
             values = ET.SubElement(binding, _q("ssd", "ParameterValues"))
