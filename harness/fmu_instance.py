@@ -293,7 +293,9 @@ class FMUInstance:
                 self._call(call, lambda fn=fn, vr=v.valueReference, val=val: fn([vr], [val]))
             if reals:
                 flat = np.concatenate([np.ravel(np.asarray(x, float)) for x in reals.values()])
+                n_log = len(self.log)
                 self.real_writer(list(reals))(flat)
+                self.new_errors = [m for m in self.log[n_log:] if m.startswith("[error]")]
             return
         for name, val in values.items():
             if name not in self.variables:
