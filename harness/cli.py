@@ -7,6 +7,7 @@ reported as one line, ``flexarm: error: ...``, never as a Python traceback.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import tempfile
@@ -69,8 +70,22 @@ def _parse_set(items):
     return out
 
 
+def _failed(exc) -> int:
+    """Report a co-simulation that stopped (one line, where its results are kept); its exit code."""
+    from harness.master import CoSimulationInterrupted
+
+    kept = ""
+    if exc.csv_path is not None and exc.result is not None and len(exc.result):
+        kept = f"; results up to t = {float(exc.result['time'][-1]):.9g} s kept in {exc.csv_path}"
+    if isinstance(exc, CoSimulationInterrupted):
+        print(f"flexarm: {exc}{kept}", file=sys.stderr)
+        return 130
+    print(f"flexarm: simulation failed: {exc}{kept}", file=sys.stderr)
+    return 3
+
+
 def _cmd_simulate(args) -> int:
-    from harness.master import CoSimulationError, CoSimulationInterrupted
+    from harness.master import CoSimulationError
     from harness.scenarios import run_scenario
 
     overrides = _parse_set(args.set)
@@ -84,18 +99,43 @@ def _cmd_simulate(args) -> int:
                                output_interval=args.output_interval, engine=args.engine,
                                progress=not args.quiet, n_segments=args.segments, **overrides)
     except CoSimulationError as exc:
-        kept = ""
-        if exc.csv_path is not None and exc.result is not None and len(exc.result):
-            kept = f"; results up to t = {float(exc.result['time'][-1]):.9g} s kept in {exc.csv_path}"
-        if isinstance(exc, CoSimulationInterrupted):
-            print(f"flexarm: {exc}{kept}", file=sys.stderr)
-            return 130
-        print(f"flexarm: simulation failed: {exc}{kept}", file=sys.stderr)
-        return 3
+        return _failed(exc)
     phi = summary["max_abs_phi_deg"]
     print(f"{args.scenario}: max |phi_11| = {phi['phi[1,1]']:.4f} deg, max tip error "
           f"{max(summary['max_tip_error_m'].values()):.3g} m, run time {summary['run_time_s']:.1f} s; "
           f"results in {args.out}")
+    return 0
+
+
+def _number(text, option: str, positive: bool = True):
+    """``text`` (a command-line value) as a finite float (> 0 if ``positive``), or :class:`UsageError`."""
+    if text is None:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise UsageError(f"{option} {text}: not a number") from None
+    if not math.isfinite(value) or (positive and value <= 0):
+        raise UsageError(f"{option} {text}: must be {'> 0 and ' if positive else ''}finite")
+    return value
+
+
+def _cmd_cosim(args) -> int:
+    from harness.cosim import run_system
+    from harness.master import CoSimulationError
+
+    stop_time = _number(args.stop_time, "--stop-time")
+    step = _number(args.step, "--step")
+    interval = _number(args.output_interval, "--output-interval")
+    out = _output_folder(args.out)
+    try:
+        summary = run_system(args.ssp, out, stop_time, step, coupling=args.coupling, settings=args.set,
+                             output_interval=interval, progress=not args.quiet)
+    except CoSimulationError as exc:
+        return _failed(exc)
+    print(f"{summary['system']}: {len(summary['components'])} components, {summary['steps']} steps of "
+          f"{step:g} s to t = {summary['stop_time']:g} s ({args.coupling}), run time "
+          f"{summary['run_time_s']:.1f} s; results in {out / 'results.csv'}")
     return 0
 
 
@@ -184,6 +224,27 @@ def make_parser() -> argparse.ArgumentParser:
                                                             "in DIR/runs/<run>/")
     w.add_argument("--quiet", action="store_true", help="no progress display")
     w.set_defaults(func=_cmd_sweep)
+
+    from harness.master import COUPLINGS
+
+    c = sub.add_parser("cosim", help="co-simulate any SSP 1.0 system of co-simulation FMUs on the project's master",
+                       description="Run SYSTEM.ssp (any SSP 1.0 system of FMI co-simulation FMUs) with a fixed "
+                                   "communication step and write DIR/results.csv (time, then every Real output "
+                                   "as ELEMENT.VARIABLE) and DIR/summary.json.")
+    c.add_argument("ssp", metavar="SYSTEM.ssp", help="the system (SSP 1.0)")
+    c.add_argument("--stop-time", metavar="T", default=None,
+                   help="end of the run in s (default: the system's default experiment)")
+    c.add_argument("--step", metavar="H", required=True, help="communication step in s")
+    c.add_argument("--coupling", choices=COUPLINGS, default="gauss-seidel",
+                   help="jacobi: every element steps with the inputs of t; gauss-seidel (default): the "
+                        "elements step one after the other in the order of the system's elements")
+    c.add_argument("--set", action="append", metavar="ELEMENT.NAME=VALUE",
+                   help="a parameter or input start value of one element (repeatable)")
+    c.add_argument("--output-interval", metavar="DT", default=None,
+                   help="recording interval in s, a whole multiple of the step (default: the step)")
+    c.add_argument("--out", required=True, metavar="DIR", help="output folder (results.csv, summary.json)")
+    c.add_argument("--quiet", action="store_true", help="no progress display")
+    c.set_defaults(func=_cmd_cosim)
 
     v = sub.add_parser("verify", help="run the verification checks and write the report")
     v.add_argument("--out", default="verification", help="output folder (default ./verification)")

@@ -1,0 +1,186 @@
+"""Run any SSP 1.0 system on the project's master: what ``flexarm cosim`` does (knows nothing about arms).
+
+:func:`run_system` reads an ``.ssp`` through :func:`harness.ssp.read_ssp` (so the package is
+checked by :mod:`harness.package` like every other one), applies ``ELEMENT.NAME=VALUE`` settings
+checked against the components' model descriptions (:func:`parse_settings`), co-simulates with
+:func:`harness.master.cosimulate` (the same :class:`harness.fmu_instance.FMUInstance` path as
+every run of the project) and writes ``results.csv`` (``time``, then every Real output as
+``<component>.<variable>``) and ``summary.json`` into the output folder.
+"""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+
+from fmpy import read_model_description
+
+from .master import CoSimulationError, CoSimulationInterrupted, cosimulate
+from .package import private_folder
+from .ssp import read_ssp
+
+#: Causalities whose value may be set before a run (FMI 2.0 and 3.0 alike).
+SETTABLE = ("parameter", "input", "structuralParameter")
+
+
+class SettingError(ValueError):
+    """A ``--set ELEMENT.NAME=VALUE`` that names no settable variable, or a value of the wrong kind."""
+
+
+def _convert(item: str, var, text: str):
+    """``text`` as a value of ``var``'s type (FMI 2.0 ``Real``/``Integer``/... or FMI 3.0 ``Float64``/``Int32``/...)."""
+    t = var.type
+    try:
+        if t in ("Real",) or t.startswith("Float"):
+            value = float(text)
+            if not math.isfinite(value):
+                raise ValueError
+            return value
+        if t in ("Integer", "Enumeration") or t.startswith(("Int", "UInt")):
+            return int(text, 0)
+        if t == "Boolean":
+            return {"true": True, "1": True, "false": False, "0": False}[text.strip().lower()]
+    except (KeyError, ValueError):
+        kind = "a finite number" if t == "Real" or t.startswith("Float") else (
+            "true or false" if t == "Boolean" else "an integer")
+        raise SettingError(f"--set {item}: {text!r} is not {kind} ({var.name} is {t})") from None
+    if t == "String":
+        return text
+    raise SettingError(f"--set {item}: variables of type {t} cannot be set")
+
+
+def parse_settings(items, components: dict) -> dict:
+    """``ELEMENT.NAME=VALUE`` strings as ``{element: {variable: value}}``.
+
+    Parameters
+    ----------
+    items : iterable of str
+        The settings; ``ELEMENT`` is a component of the system (the longest one that matches,
+        since names may hold dots), ``NAME`` one of its variables with causality parameter or
+        input, ``VALUE`` of that variable's type (``true``/``false`` for a Boolean).
+    components : dict
+        Component name -> its ``.fmu`` (as :attr:`harness.ssp.SystemDescription.components`).
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    SettingError
+        One line naming the setting: no ``=``, an unknown element or variable, a variable that
+        cannot be set (an output, a constant), a value that is not of the variable's type.
+    """
+    out: dict = {}
+    variables: dict = {}
+    for item in items or []:
+        name, sep, text = item.partition("=")
+        if not sep:
+            raise SettingError(f"--set {item}: must be ELEMENT.NAME=VALUE")
+        name = name.strip()
+        element = max((c for c in components if name.startswith(c + ".")), key=len, default=None)
+        if element is None:
+            raise SettingError(f"--set {item}: no element {name.split('.')[0]!r} in the system "
+                               f"(elements: {', '.join(components)})")
+        if element not in variables:
+            md = read_model_description(str(components[element]))
+            variables[element] = {v.name: v for v in md.modelVariables}
+        vname = name[len(element) + 1:]
+        var = variables[element].get(vname)
+        if var is None:
+            raise SettingError(f"--set {item}: element {element!r} has no variable {vname!r}")
+        if var.causality not in SETTABLE or var.variability == "constant":
+            raise SettingError(f"--set {item}: {element}.{vname} is {var.variability} {var.causality}, "
+                               "not a parameter or input that can be set")
+        out.setdefault(element, {})[vname] = _convert(item, var, text.strip())
+    return out
+
+
+def run_system(ssp, out_dir, stop_time: float | None, step: float, coupling: str = "gauss-seidel",
+               settings=(), output_interval: float | None = None, progress=False) -> dict:
+    """Co-simulate the SSP 1.0 system ``ssp`` and write ``results.csv`` and ``summary.json``.
+
+    Parameters
+    ----------
+    ssp : str or Path
+        The ``.ssp`` (checked by :mod:`harness.package` before anything of it is used).
+    out_dir : str or Path
+        Output folder (created if needed).
+    stop_time : float or None
+        End of the run (s); None takes the system's default experiment.
+    step : float
+        Communication step (s).
+    coupling : {"jacobi", "gauss-seidel"}
+        Gauss-Seidel steps the components in the order of the SSP's ``ssd:Elements``.
+    settings : iterable of str
+        ``ELEMENT.NAME=VALUE`` (:func:`parse_settings`), applied over the SSP's parameter values.
+    output_interval : float, optional
+        Recording interval (s), a whole multiple of ``step``; default ``step``.
+    progress : bool or callable
+        As :func:`harness.master.cosimulate`.
+
+    Returns
+    -------
+    dict
+        The summary (also in ``summary.json``): the system, its components, the run's settings,
+        ``rows``, ``run_time_s``, ``final`` (every column's last value) and ``failed``.
+
+    Raises
+    ------
+    harness.package.PackageError
+        The package is refused.
+    SettingError, ValueError
+        Bad settings or numbers (nothing is run).
+    harness.master.CoSimulationError
+        The run failed or was interrupted; ``results.csv`` holds the rows up to then and
+        ``summary.json`` records the failure.
+    """
+    out_dir = Path(out_dir)
+    work = private_folder("flexarm_cosim_")
+    t0 = time.perf_counter()
+    try:
+        system = read_ssp(ssp, work / "ssp")
+        parameters = parse_settings(settings, system.components)
+        if stop_time is None:
+            if system.stop_time is None:
+                raise ValueError(f"{Path(ssp).name} has no default stop time: give --stop-time")
+            stop_time = system.stop_time
+        summary = {"ssp": str(ssp), "system": system.name, "components": {
+                       c: {"fmu": Path(p).name, **_describe(p)} for c, p in system.components.items()},
+                   "connections": len(system.connections), "start_time": system.start_time,
+                   "stop_time": stop_time, "step": step, "coupling": coupling,
+                   "output_interval": output_interval if output_interval is not None else step,
+                   "settings": parameters}
+        out_dir.mkdir(parents=True, exist_ok=True)
+        csv_path = out_dir / "results.csv"
+        timings: dict = {}
+        try:
+            result = cosimulate(system, stop_time, step, coupling=coupling, parameters=parameters,
+                                output_interval=output_interval, csv_path=csv_path, progress=progress,
+                                work_dir=work / "instances", timings=timings)
+        except CoSimulationError as exc:
+            rows = 0 if exc.result is None else len(exc.result)
+            summary.update(failed=True, interrupted=isinstance(exc, CoSimulationInterrupted), error=str(exc),
+                           failed_at_s=exc.time, rows=rows, steps=timings.get("steps", 0),
+                           results=str(csv_path) if exc.csv_path is not None else None,
+                           run_time_s=time.perf_counter() - t0)
+            _write_summary(out_dir, summary)
+            raise
+        summary.update(failed=False, rows=len(result), steps=timings.get("steps", 0),
+                       run_time_s=time.perf_counter() - t0, results=str(csv_path),
+                       final={k: float(result[k][-1]) for k in result.dtype.names})
+        _write_summary(out_dir, summary)
+        return summary
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _describe(fmu) -> dict:
+    md = read_model_description(str(fmu))
+    return {"model": md.modelName, "fmi_version": md.fmiVersion, "generation_tool": md.generationTool}
+
+
+def _write_summary(out_dir: Path, summary: dict) -> None:
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
