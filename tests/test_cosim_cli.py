@@ -190,3 +190,31 @@ def test_our_system_runs_the_same_as_flexarm_simulate(tmp_path):
     worst = max(float(np.abs(a[c] - b[c]).max()) for c in a.dtype.names)
     assert worst == 0.0, worst
     assert abs(b["plant.phi[1,1]"]).max() > 0  # the arm moved
+
+
+def test_the_foreign_system_validates_against_the_ssp_schemas(foreign_ssp):
+    from fmpy.ssp.ssd import read_ssd
+
+    ssd = read_ssd(str(foreign_ssp), validate=True)
+    assert [e.name for e in ssd.system.elements] == ["source", "integrator"]
+
+
+def test_the_readme_cosim_commands_run(tmp_path):
+    """Every command of the README's ``flexarm cosim`` section, run as written in a fresh folder."""
+    import re
+    import shlex
+
+    text = (ROOT / "README.md").read_text()
+    start = text.index("## Any SSP system: `flexarm cosim`")
+    section = text[start:text.find("\n## ", start + 10)]
+    cmds = [shlex.split(line) for block in re.findall(r"```sh\n(.*?)```", section, re.S)
+            for line in block.splitlines() if line.strip()]
+    assert [c[:2] for c in cmds] == [["flexarm", "build"], ["flexarm", "cosim"]], cmds
+    env = {**__import__("os").environ, "PYTHONPATH": str(ROOT)}
+    for cmd in cmds:
+        r = subprocess.run(FLEXARM + cmd[1:], capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
+        assert r.returncode == 0, (cmd, r.stderr)
+    res = read_results(tmp_path / "cosim_run" / "results.csv")
+    assert res.size == 11 and res["time"][-1] == pytest.approx(0.01)
+    s = json.loads((tmp_path / "cosim_run" / "summary.json").read_text())
+    assert s["settings"] == {"controller": {"Kc[1]": 2e5}} and s["steps"] == 200 and s["failed"] is False
