@@ -243,8 +243,21 @@ def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -
         with contextlib.redirect_stdout(io.StringIO()):
             path = FmuBuilder.build_FMU(src, dest=out_dir / f"{script_name}.fmu",
                                         project_files=[FMU_SRC, req])
+    _check_binaries(Path(path))
     install_guard(Path(path))
     return Path(path)
+
+
+def _check_binaries(fmu: Path) -> None:
+    """Refuse an FMU built without a binary for this platform (what pythonfmu does when the
+    process imported an FMU's embedded copy of pythonfmu instead of the installed one)."""
+    import pythonfmu.builder as builder
+
+    with zipfile.ZipFile(fmu) as z:
+        if not any(n.startswith("binaries/") and n.endswith((".so", ".dll", ".dylib")) for n in z.namelist()):
+            fmu.unlink()
+            raise RuntimeError(f"{fmu.name}: pythonfmu made no binaries (its builder runs from "
+                               f"{Path(builder.__file__).parent}, not the installed package)")
 
 
 def _build_fmi3(script_name: str, script: str, out_dir: Path) -> Path:

@@ -20,6 +20,18 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.fmi3 import FMU3Slave
 
+# A pythonfmu FMU carries its own copy of pythonfmu (or pythonfmu3) and puts it on sys.path when
+# it is instantiated in a Python host; whichever copy is imported first is the one the process
+# keeps. Imported here first, the installed packages stay the process's: an FMU's copy has no
+# binaries, and a build in the same process (flexarm build, a verification worker) would make
+# FMUs without them.
+import pythonfmu.builder  # noqa: E402,F401
+
+try:
+    import pythonfmu3.builder  # noqa: E402,F401
+except ImportError:  # pragma: no cover - FMI 3.0 builds need it, running FMUs does not
+    pass
+
 from .package import check_fmu, extract
 
 _STATUS = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}

@@ -199,12 +199,12 @@ def test_the_foreign_system_validates_against_the_ssp_schemas(foreign_ssp):
     assert [e.name for e in ssd.system.elements] == ["source", "integrator"]
 
 
-def test_the_readme_cosim_commands_run(tmp_path):
-    """Every command of the README's ``flexarm cosim`` section, run as written in a fresh folder."""
+def test_the_documented_cosim_commands_run(tmp_path):
+    """Every command of the ``flexarm cosim`` section of docs/cli.md, run as written in a fresh folder."""
     import re
     import shlex
 
-    text = (ROOT / "README.md").read_text()
+    text = (ROOT / "docs" / "cli.md").read_text()
     start = text.index("## Any SSP system: `flexarm cosim`")
     section = text[start:text.find("\n## ", start + 10)]
     cmds = [shlex.split(line) for block in re.findall(r"```sh\n(.*?)```", section, re.S)

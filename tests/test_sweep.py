@@ -1,6 +1,6 @@
 """`flexarm sweep`: the spec checked before anything runs, the rows equal to single `flexarm
 simulate` runs, unstable runs recorded, resuming without rerunning, a run that crashes its process
-recorded as failed while the sweep goes on, and the README's sweep commands (local and on a Dask
+recorded as failed while the sweep goes on, and the sweep guide's commands (docs/sweep.md) (local and on a Dask
 cluster started from the command line)."""
 import csv
 import json
@@ -218,12 +218,10 @@ def test_a_run_that_crashes_or_hangs_is_recorded_and_the_sweep_completes(tmp_pat
     assert len({row["worker"] for row in rows.values()}) <= 2
 
 
-# ------------------------------------------------------------------ the README
+# ------------------------------------------------------------------ the sweep guide
 def _readme_section():
-    text = (ROOT / "README.md").read_text()
-    start = text.index("## Parameter sweeps: `flexarm sweep`")
-    end = text.find("\n## ", start + 10)
-    return text[start:end if end > 0 else None]
+    """The sweep guide, docs/sweep.md (the README's sweep command is one of its commands)."""
+    return (ROOT / "docs" / "sweep.md").read_text()
 
 
 def _commands(section):
@@ -244,8 +242,8 @@ def _free_port():
 
 
 def test_the_readme_sweep_commands_run_and_the_stability_map_is_as_described(tmp_path):
-    """Every command of the README's sweep section, the cluster ones on this machine: the
-    scheduler on 127.0.0.1 at a free port, the README's ``scheduler-host`` replaced by it."""
+    """Every command of the sweep guide, the cluster ones on this machine: the
+    scheduler on 127.0.0.1 at a free port, its ``scheduler-host`` replaced by it."""
     cmds = _commands(_readme_section())
     assert [c[:2] for c in cmds] == [["flexarm", "sweep"], ["flexarm", "sweep"], ["dask", "scheduler"],
                                      ["dask", "worker"], ["flexarm", "sweep"]], cmds
@@ -287,7 +285,7 @@ def test_the_readme_sweep_commands_run_and_the_stability_map_is_as_described(tmp
             except subprocess.TimeoutExpired:
                 p.kill()
 
-    # the map as the README tells it
+    # the map as the guide tells it
     stab = rows_of(tmp_path / "stability" / "runs.csv")
     assert len(stab) == 60 and (tmp_path / "stability" / "stability_map.png").stat().st_size > 10000
     passive = {(r["coupling"], float(r["step"]), float(r["Kc"])) for r in stab
