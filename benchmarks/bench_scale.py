@@ -1,0 +1,254 @@
+"""Cost as the segments grow: the plant FMU alone, the closed loop, and MuJoCo on the same chain.
+
+    python benchmarks/bench_scale.py [--part plant mujoco closed-loop] [--segments 4 16 64 256]
+                                     [--json FILE]
+
+* ``plant``: the plant FMU alone through fmpy with the FMU's defaults (integrator ``auto``,
+  tolerance 1e-8), 2 links, second-order, damping and friction on, free vibration released
+  from the linear cantilever's bend (tip rotation 5e-3 rad, hubs at rest), communication step
+  1e-3 s, 1 s simulated; wall time per simulated second of the stepping (load and
+  initialization excluded) and the growth exponent fitted over N >= 16.
+* ``mujoco``: the same chain in MuJoCo and in the plant library (paper discretization, the
+  exact mapping of ``harness.mujoco_chain``; friction off, Rayleigh damping on; a bend of
+  1e-4 rad per spring at most, where MuJoCo's linear springs and the model's ``b sin(phi)``
+  agree to 2e-9), free vibration for 1 s with inputs exchanged every 1e-3 s. Accuracy is the
+  largest distance of the last link's tip from a tight reference (the plant library with
+  RADAU5 at rtol 1e-12) over the run, relative to the tip's swing (its largest excursion).
+  Each engine at its cheapest setting that meets the accuracy:
+  MuJoCo RK4 at its largest stable step (the largest of 1e-3/k s that stays finite, warning-free
+  and within 1e-2 of the swing over the first 0.1 s), ``implicitfast`` at the largest step
+  that meets 1e-3 of the swing; the plant library with ``auto`` at the fastest tolerance (of
+  1e-4 .. 1e-10) that meets 1e-3, and at the one that meets 1e-6. Ratios are MuJoCo's time
+  over ours.
+* ``closed-loop``: the straight scenario through both FMUs, interface-gauss-seidel at 1e-2 s,
+  second-order; wall time per simulated second of the whole run (FMUs loaded, master, checks)
+  and the distance from a tight run (interface-gauss-seidel at 1e-3 s, tolerance ``--ref-tolerance``):
+  max ``|phi_11|`` (relative) and the tips (m).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fmu_src.model import ArmModel
+from fmu_src.parameters import ArmParameters
+from fmu_src.plant import PlantInputs, PlantSimulator
+
+COMM = 1e-3  # s
+
+
+def bend(n_links: int, n_segments: int, tip_rotation: float) -> np.ndarray:
+    """Spring angles of a linear cantilever under a tip load, scaled to ``tip_rotation`` (rad)
+    at each link's tip: ``phi_j`` proportional to the bending moment at spring ``j``."""
+    s = (np.arange(n_segments) + 0.5) / n_segments
+    shape = (1.0 - s) / np.sum(1.0 - s)
+    return np.tile(tip_rotation * shape, (n_links, 1))
+
+
+def fit_exponent(N, t) -> float:
+    """Slope of log t over log N (least squares)."""
+    return float(np.polyfit(np.log(np.asarray(N, float)), np.log(np.asarray(t, float)), 1)[0])
+
+
+# ------------------------------------------------------------------ plant FMU alone
+def plant_fmu(segments, stop_time: float = 1.0, build_dir=None) -> list:
+    from harness.build import build_plant
+    from harness.fmu_instance import FMUInstance
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="flexarm_scale_") as tmp:
+        for N in segments:
+            fmu = build_plant(2, N, "second-order", build_dir or tmp)
+            phi0 = bend(2, N, 5e-3)
+            start = {f"phi0[{i + 1},{j + 1}]": float(phi0[i, j]) for i in range(2) for j in range(N)}
+            with FMUInstance(fmu, "scale") as f:
+                f.initialize(start)
+                steps = int(round(stop_time / COMM))
+                t0 = time.perf_counter()
+                for _ in range(steps):
+                    f.do_step(COMM)
+                wall = time.perf_counter() - t0
+                E = f.get(["E_kin", "E_el"])
+            rows.append({"N": N, "s_per_s": wall / stop_time, "E_kin_J": float(E[0]), "E_el_J": float(E[1])})
+            print(f"plant FMU 2x{N:<4d} second-order, defaults: {wall / stop_time:8.3f} s per simulated s", flush=True)
+    return rows
+
+
+# ------------------------------------------------------------------ MuJoCo against the library
+def _tips_from(params: ArmParameters, theta, phi) -> np.ndarray:
+    """Last link's tip (k, 2) from joint angles (k, n) and spring angles (k, n, N)."""
+    m = ArmModel(params)
+    return np.array([m.tip_positions(m.coordinates_from(th, ph))[-1] for th, ph in zip(theta, phi)])
+
+
+def _library_run(params, phi0, stop_time, method, rtol):
+    sim = PlantSimulator(params, rtol=rtol, atol=rtol * 1e-2, method=method, max_steps=10_000_000)
+    sim.reset(phi0=phi0)
+    u = PlantInputs.zeros(params.n_links, params.n_segments)
+    n = int(round(stop_time / COMM))
+    m = sim.model
+    tips = [m.tip_positions(sim.q)[-1]]
+    t0 = time.perf_counter()
+    for _ in range(n):
+        sim.advance(COMM, u)
+        tips.append(m.tip_positions(sim.q)[-1])
+    return time.perf_counter() - t0, np.array(tips)
+
+
+def _mujoco_run(params, phi0, stop_time, integrator, timestep):
+    import mujoco
+
+    from harness.mujoco_chain import mjcf
+
+    n, N = params.n_links, params.n_segments
+    xml = mjcf(n, N, "paper", L=params.L, EI=params.EI, m_link=params.m_link, c=params.c, m_hub=params.m_hub,
+               J_hub=params.J_hub, m_payload=params.m_payload, J_payload=params.J_payload, timestep=timestep,
+               integrator=integrator)
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    idx_theta = [model.joint(f"theta_{i + 1}").dofadr[0] for i in range(n)]
+    idx_phi = [[model.joint(f"phi_{i + 1}_{j + 1}").dofadr[0] for j in range(N)] for i in range(n)]
+    for i in range(n):
+        for j in range(N):
+            data.qpos[idx_phi[i][j]] = phi0[i, j]
+    mujoco.mj_forward(model, data)
+    sub = int(round(COMM / timestep))
+    steps = int(round(stop_time / COMM))
+    theta, phi = [], []
+
+    def record():
+        theta.append([data.qpos[k] for k in idx_theta])
+        phi.append([[data.qpos[k] for k in row] for row in idx_phi])
+
+    record()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        mujoco.mj_step(model, data, nstep=sub)
+        record()
+    wall = time.perf_counter() - t0
+    warned = any(data.warning[k].number for k in range(len(data.warning)))
+    tips = _tips_from(params, np.array(theta), np.array(phi))
+    return wall, tips, warned
+
+
+def _error(tips, ref) -> float:
+    swing = np.max(np.linalg.norm(ref - ref[0], axis=1))
+    k = min(len(tips), len(ref))
+    if not np.all(np.isfinite(tips)):
+        return float("inf")
+    return float(np.max(np.linalg.norm(tips[:k] - ref[:k], axis=1)) / swing)
+
+
+def mujoco_comparison(segments, stop_time: float = 1.0) -> list:
+    rows = []
+    divisors = [1, 2, 4, 5, 8, 10, 16, 20, 25, 32, 40, 50, 64, 80, 100, 125, 160, 200, 250, 320, 400, 500, 640,
+                800, 1000, 1250, 1600, 2000, 2500, 3200, 4000]
+    for N in segments:
+        params = ArmParameters(n_links=2, n_segments=N, discretization="paper", k_f=[0.0, 0.0])
+        phi0 = bend(2, N, 1e-4 * N / 2)  # the largest spring angle stays about 1e-4 rad
+        t_ref, ref = _library_run(params, phi0, stop_time, "RADAU5", 1e-12)
+        row = {"N": N, "reference_s": t_ref}
+        # MuJoCo RK4: the largest stable step, probed over 0.1 s
+        for d in divisors:
+            h = COMM / d
+            _, tips, warned = _mujoco_run(params, phi0, 0.1, "RK4", h)
+            if not warned and _error(tips, ref[:len(tips)]) < 1e-2:
+                break
+        wall, tips, warned = _mujoco_run(params, phi0, stop_time, "RK4", h)
+        row.update(rk4_step=h, rk4_s=wall, rk4_error=_error(tips, ref), rk4_warned=warned)
+        # implicitfast: the largest step within 1e-3 of the swing
+        row["implicitfast_step"] = None
+        for d in divisors:
+            h = COMM / d
+            wall, tips, warned = _mujoco_run(params, phi0, stop_time, "implicitfast", h)
+            err = _error(tips, ref)
+            if not warned and err <= 1e-3:
+                row.update(implicitfast_step=h, implicitfast_s=wall, implicitfast_error=err)
+                break
+            if wall > 600:
+                break
+        # ours: the fastest tolerance that meets 1e-3, and the one that meets 1e-6 (a looser
+        # tolerance is not always faster: its steps can be cut by failed Newton iterations)
+        trials = []
+        for rtol in (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10):
+            wall, tips = _library_run(params, phi0, stop_time, "auto", rtol)
+            trials.append((wall, rtol, _error(tips, ref)))
+        row["ours_trials"] = trials
+        for target in (1e-3, 1e-6):
+            ok = [t for t in trials if t[2] <= target]
+            if ok:
+                wall, rtol, err = min(ok)
+                row.update({f"ours_{target:g}_rtol": rtol, f"ours_{target:g}_s": wall, f"ours_{target:g}_error": err})
+        rows.append(row)
+        fast = row.get("implicitfast_s")
+        print(f"2x{N:<4d} RK4 {row['rk4_step']:.3g} s: {row['rk4_s']:.3f} s (error {row['rk4_error']:.1e}); "
+              f"implicitfast {row['implicitfast_step'] or float('nan'):.3g} s: {fast or float('nan'):.3f} s; "
+              f"ours at 1e-3: {row.get('ours_0.001_s', float('nan')):.3f} s (rtol {row.get('ours_0.001_rtol')}), "
+              f"at 1e-6: {row.get('ours_1e-06_s', float('nan')):.3f} s (rtol {row.get('ours_1e-06_rtol')}); "
+              f"implicitfast / ours {(fast or float('nan')) / row.get('ours_0.001_s', float('nan')):.1f}, "
+              f"RK4 / ours(1e-6) {row['rk4_s'] / row.get('ours_1e-06_s', float('nan')):.1f}", flush=True)
+    return rows
+
+
+# ------------------------------------------------------------------ closed loop
+def closed_loop(segments, stop_time: float = 2.0, ref_tolerance: float = 1e-9) -> list:
+    from harness.master import read_results
+    from harness.scenarios import run_scenario
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="flexarm_scale_cl_") as tmp:
+        for N in segments:
+            common = dict(coupling="interface-gauss-seidel", n_segments=N, discretization="second-order",
+                          stop_time=stop_time, build_dir=Path(tmp) / "fmus", figures=False)
+            # build and load once outside the timing
+            run_scenario("straight", Path(tmp) / f"warm{N}", step=1e-2, **{**common, "stop_time": 0.02})
+            s = run_scenario("straight", Path(tmp) / f"run{N}", step=1e-2, **common)
+            ref = run_scenario("straight", Path(tmp) / f"ref{N}", step=1e-3, output_interval=1e-2,
+                               tolerance=ref_tolerance, **common)
+            a, b = read_results(Path(tmp) / f"run{N}" / "results.csv"), read_results(Path(tmp) / f"ref{N}" / "results.csv")
+            dist = max(float(np.max(np.hypot(a[f"plant.x_tip[{i}]"] - b[f"plant.x_tip[{i}]"],
+                                             a[f"plant.y_tip[{i}]"] - b[f"plant.y_tip[{i}]"]))) for i in (1, 2))
+            phi, phi_ref = s["max_abs_phi_deg"]["phi[1,1]"], ref["max_abs_phi_deg"]["phi[1,1]"]
+            row = {"N": N, "s_per_s": s["run_time_s"] / stop_time, "tip_distance_m": dist,
+                   "phi_11_rel_error": (phi - phi_ref) / phi_ref, "max_abs_phi_11_deg": phi,
+                   "max_tip_error_m": max(s["max_tip_error_m"].values())}
+            rows.append(row)
+            print(f"closed loop 2x{N:<3d} second-order, interface-gauss-seidel 1e-2 s: {row['s_per_s']:.3f} s per "
+                  f"simulated s; tip {dist:.2e} m, |phi_11| {row['phi_11_rel_error']:+.1e} from the 1e-3 s run",
+                  flush=True)
+    return rows
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--part", nargs="*", default=["plant", "mujoco", "closed-loop"],
+                    choices=["plant", "mujoco", "closed-loop"])
+    ap.add_argument("--segments", nargs="*", type=int, default=None)
+    ap.add_argument("--json", default=None, help="write the rows here")
+    ap.add_argument("--ref-tolerance", type=float, default=1e-9,
+                    help="plant tolerance of the closed loop's 1e-3 s reference run (default 1e-9)")
+    args = ap.parse_args()
+    out = {}
+    if "plant" in args.part:
+        seg = args.segments or [4, 8, 16, 32, 64, 128, 256]
+        out["plant"] = plant_fmu(seg)
+        big = [r for r in out["plant"] if r["N"] >= 16]
+        if len(big) >= 2:
+            k = fit_exponent([r["N"] for r in big], [r["s_per_s"] for r in big])
+            out["plant_exponent"] = k
+            print(f"plant FMU: growth exponent over N = {big[0]['N']}..{big[-1]['N']}: {k:.2f}")
+    if "mujoco" in args.part:
+        out["mujoco"] = mujoco_comparison(args.segments or [4, 16, 32, 64])
+    if "closed-loop" in args.part:
+        out["closed_loop"] = closed_loop(args.segments or [4, 8, 16, 32, 64], ref_tolerance=args.ref_tolerance)
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
