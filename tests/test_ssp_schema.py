@@ -39,3 +39,9 @@ def test_the_scenario_systems_validate(system_2x4, tmp_path, scenario, kind):
 def test_other_topologies_validate(tmp_path, topology):
     for kind in ("torque", "interface"):
         _valid(build_system(*topology, tmp_path, reuse=True, kind=kind)["ssp"])
+
+
+@pytest.mark.parametrize("kind", ["torque", "interface"])
+def test_the_fmi3_systems_validate(tmp_path, kind):
+    """The FMI 3.0 twins' systems: SSP 1.0 has no arrays, so they name array elements like FMI 2.0."""
+    _valid(build_system(2, 4, "paper", tmp_path, kind=kind, fmi_version=3)["ssp"])
