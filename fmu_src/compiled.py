@@ -1,19 +1,22 @@
-"""The plant's right-hand side, its DOPRI5 and RADAU5 step integrators, its ledger terms
-and the controller's law, compiled with numba.
+"""The plant's right-hand side in O(N), its DOPRI5, BDF5 and RADAU5 step integrators,
+its ledger terms and the controller's law, compiled with numba.
 
-Why: a communication step of the interface system is integrated with
-hundreds of right-hand sides (about 340 per 1e-2 s at tolerance 1e-8: the chain's
-highest modes set the step, and while a joint slides so does its friction state,
-eq. 12, which relaxes at ``k_f |dtheta| / tau_L``, up to 3e4 1/s), and in numpy each
-one costs tens of microseconds of call overhead for a 10 x 10 system. Here the
-same equations are plain loops, compiled once (``cache=True`` keeps the machine
-code in ``__pycache__``), and a whole communication step is one call.
+Why: a communication step is integrated with hundreds of right-hand sides (about 340 per
+1e-2 s at tolerance 1e-8 on the paper's 2 x 4 arm: the chain's highest modes set the
+step, and while a joint slides so does its friction state, eq. 12, which relaxes at
+``k_f |dtheta| / tau_L``, up to 3e4 1/s), and a chain of many bars is stiff. Here the
+equations are plain loops over the chain (the articulated-body recursion: no mass matrix
+is formed, each right-hand side costs O(N)), compiled once into the cache of
+:func:`cache_dir`, and a whole communication step is one call. The implicit methods'
+Newton matrix ``M + h g C + (h g)^2 K`` is factored by the same recursion, with the
+friction and the payload's inertia as low-rank updates.
 
 These are the equations of :meth:`fmu_src.model.ArmModel.forward_dynamics`,
 :func:`fmu_src.friction.friction_terms` and :meth:`fmu_src.plant.PlantSimulator.rhs`,
-term for term, and the step-size control of ``PlantSimulator._dopri5``; the tests
-hold them equal to round-off. Without numba (``AVAILABLE`` false) or with
-``FLEXARM_COMPILED=0`` in the environment the plant uses the numpy path.
+and the step-size control of ``PlantSimulator._dopri5``; the tests hold them equal to
+round-off (and the structured Newton solve equal to the dense system). Without numba
+(``AVAILABLE`` false) or with ``FLEXARM_COMPILED=0`` in the environment the plant uses
+the numpy path.
 
 The model is passed as the tuple made by :func:`model_data`, the held inputs as
 the tuple made by :func:`input_data`; the state layout is the plant's

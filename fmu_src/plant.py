@@ -29,23 +29,21 @@ from .friction import friction_energy, friction_terms
 from .model import ArmModel
 from .parameters import ArmParameters
 
-#: Integration methods offered. ``DOPRI5`` and ``RADAU5`` are the project's own,
-#: compiled (:mod:`fmu_src.compiled`), and carry their step size (RADAU5 also its
-#: Jacobian) from one communication step to the next: no restart cost.
-#: ``DOPRI5``, explicit Dormand-Prince 5(4), is what the scenarios use; at
-#: tolerances of 1e-7 and tighter its step is set by accuracy (the chain's highest
-#: modes), looser than that by stability (the sliding joints' friction states relax
-#: at up to ``k_f |dtheta| / tau_L``, about 3e4 1/s in the paper's scenarios).
-#: ``RADAU5``, implicit Radau IIA of order 5, L-stable, takes steps set by
-#: accuracy alone: the method for stiff chains, i.e. many segments (it needs numba).
+#: Integration methods offered. ``DOPRI5``, ``BDF5`` and ``RADAU5`` are the project's
+#: own, compiled (:mod:`fmu_src.compiled`), and carry their state (step size; BDF5 also
+#: its history) from one communication step to the next: no restart cost.
+#: ``DOPRI5``, explicit Dormand-Prince 5(4): at tolerances of 1e-7 and tighter its step
+#: is set by accuracy (the chain's highest modes), looser than that by stability (the
+#: sliding joints' friction states relax at up to ``k_f |dtheta| / tau_L``, about 3e4
+#: 1/s in the paper's scenarios); the chain's own rates grow like ``N^2``.
+#: ``BDF5``, variable-order BDF (orders 1-5, scipy's BDF formulas), and ``RADAU5``,
+#: implicit Radau IIA of order 5, L-stable: steps set by accuracy, with the Newton
+#: matrix factored in O(N) by the chain's recursion; the methods for many segments.
+#: ``auto`` (the default) picks DOPRI5 or BDF5 from the chain's stiffness when the
+#: first step is taken (:func:`choose_method`).
 #: The others are scipy.integrate.solve_ivp methods, restarted at every step:
 #: LSODA switches between non-stiff Adams and stiff BDF by itself; Radau and BDF
 #: are implicit.
-#: ``BDF5``, the project's compiled variable-order BDF (orders 1-5, scipy's BDF
-#: formulas) with the Newton matrix factored in O(N) by the chain's recursion, carries
-#: its history from step to step: the method for many segments.
-#: ``auto`` (the default) picks DOPRI5 or BDF5 from the chain's stiffness when the
-#: first step is taken (:func:`choose_method`).
 METHODS = ("auto", "DOPRI5", "RADAU5", "BDF5", "LSODA", "Radau", "BDF", "DOP853", "RK45")
 #: The methods that exist only compiled (numba).
 COMPILED_ONLY = ("RADAU5", "BDF5")
@@ -56,7 +54,7 @@ COMPILED_ONLY = ("RADAU5", "BDF5")
 #: (9.7e4 1/s).
 AUTO_EXPLICIT_STEP = 3e-4
 #: Above this many coordinates ``auto`` takes BDF5 without computing eigenvalues: such a
-#: chain is always stiff (more than 90 segments in all).
+#: chain is always stiff (about 200 bars in all).
 AUTO_DENSE_LIMIT = 200
 
 #: The work one :meth:`PlantSimulator.advance` may do: integrator steps (accepted and
