@@ -216,3 +216,24 @@ def test_a_host_without_python_and_a_wrong_flexarm_python_gets_a_clear_error(pla
     assert res.returncode == 1 and "FLEXARM_PYTHON=/nonexistent/bin/python3" in res.stderr, res.stderr
     res = subprocess.run(args, capture_output=True, text=True, timeout=120, env=dict(env, FLEXARM_PYTHON=sys.executable))
     assert res.returncode == 0 and len(res.stdout.split()) == 3, res.stderr
+
+
+def test_a_build_without_binaries_is_refused(tmp_path):
+    """What pythonfmu makes when the process imported an FMU's embedded copy of it (which has no
+    binaries): refused with a message, the file removed, instead of an FMU no host can load."""
+    import zipfile
+
+    from harness.build import _check_binaries
+
+    fmu = tmp_path / "NoBinaries.fmu"
+    with zipfile.ZipFile(fmu, "w") as z:
+        z.writestr("modelDescription.xml", "<fmiModelDescription/>")
+        z.writestr("resources/slavemodule.txt", "NoBinaries")
+    with pytest.raises(RuntimeError, match="made no binaries"):
+        _check_binaries(fmu)
+    assert not fmu.exists()
+    with zipfile.ZipFile(fmu, "w") as z:  # with a binary it passes
+        z.writestr("modelDescription.xml", "<fmiModelDescription/>")
+        z.writestr("binaries/linux64/NoBinaries.so", b"\x7fELF")
+    _check_binaries(fmu)
+    assert fmu.exists()
