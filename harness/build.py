@@ -27,7 +27,7 @@ import warnings
 import zipfile
 from pathlib import Path
 
-from pythonfmu.builder import FmuBuilder
+import pythonfmu.builder  # the installed package, before any FMU's embedded copy (see harness.fmu_instance)
 
 import fmu_src
 from fmu_src.parameters import DISCRETIZATIONS, ParameterError
@@ -116,7 +116,7 @@ def check_topology(n_links, n_segments, discretization):
 
 class GuardMissingWarning(UserWarning):
     """An FMU was built with pythonfmu's own binary: no FMI guard, and a native host needs
-    ``LD_PRELOAD`` of libpython (see the README)."""
+    ``LD_PRELOAD`` of libpython (see docs/interop.md)."""
 
 
 #: The Python the FMUs were built from, for a host without Python (read by the guard).
@@ -228,53 +228,45 @@ def compile_kernels() -> bool:
 
 
 def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -> Path:
+    """Build ``<script_name>.fmu`` into ``out_dir`` from the slave ``script``: pythonfmu (FMI 2.0,
+    then the FMI guard as its binary) or pythonfmu3 (FMI 3.0, its own binary: the guard is FMI 2.0
+    only)."""
     compile_kernels()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if fmi_version == 3:
-        return _build_fmi3(script_name, script, out_dir)
+        import pythonfmu3.builder as builder
+    else:
+        builder = pythonfmu.builder
+    dest = out_dir / f"{script_name}.fmu"
     with tempfile.TemporaryDirectory(prefix="flexarm_build_") as tmp:
         src = Path(tmp) / f"{script_name}.py"
         src.write_text(script)
         # What the FMU needs from the host's Python: `pythonfmu deploy -f X.fmu` pip-installs it.
         req = Path(tmp) / "requirements.txt"
         req.write_text("".join(f"{r}\n" for r in REQUIREMENTS))
-        # pythonfmu prints nothing useful on success; keep the CLI quiet.
+        # The builders print nothing useful on success; keep the CLI quiet. pythonfmu3 names the
+        # file after the model identifier (the model name): built apart, then moved.
         with contextlib.redirect_stdout(io.StringIO()):
-            path = FmuBuilder.build_FMU(src, dest=out_dir / f"{script_name}.fmu",
-                                        project_files=[FMU_SRC, req])
-    _check_binaries(Path(path))
-    install_guard(Path(path))
-    return Path(path)
+            built = builder.FmuBuilder.build_FMU(src, dest=dest if fmi_version == 2 else Path(tmp) / "out",
+                                                 project_files=[FMU_SRC, req])
+        if Path(built) != dest:
+            os.replace(built, dest)
+    _check_binaries(dest, builder)
+    if fmi_version == 2:
+        install_guard(dest)
+    return dest
 
 
-def _check_binaries(fmu: Path) -> None:
-    """Refuse an FMU built without a binary for this platform (what pythonfmu does when the
-    process imported an FMU's embedded copy of pythonfmu instead of the installed one)."""
-    import pythonfmu.builder as builder
-
+def _check_binaries(fmu: Path, builder=pythonfmu.builder) -> None:
+    """Refuse an FMU built without a binary (what pythonfmu and pythonfmu3 do when the process
+    imported an FMU's embedded copy of them instead of the installed package; ``builder`` is the
+    builder module that made it)."""
     with zipfile.ZipFile(fmu) as z:
         if not any(n.startswith("binaries/") and n.endswith((".so", ".dll", ".dylib")) for n in z.namelist()):
             fmu.unlink()
-            raise RuntimeError(f"{fmu.name}: pythonfmu made no binaries (its builder runs from "
-                               f"{Path(builder.__file__).parent}, not the installed package)")
-
-
-def _build_fmi3(script_name: str, script: str, out_dir: Path) -> Path:
-    """The FMI 3.0 twin with pythonfmu3: its own binary (the FMI guard is FMI 2.0 only)."""
-    from pythonfmu3.builder import FmuBuilder as Fmu3Builder
-
-    with tempfile.TemporaryDirectory(prefix="flexarm_build3_") as tmp:
-        src = Path(tmp) / f"{script_name}.py"
-        src.write_text(script)
-        req = Path(tmp) / "requirements.txt"
-        req.write_text("".join(f"{r}\n" for r in REQUIREMENTS))
-        # pythonfmu3 names the file after the model identifier (the model name): built apart, moved
-        with contextlib.redirect_stdout(io.StringIO()):
-            built = Fmu3Builder.build_FMU(src, dest=Path(tmp) / "out", project_files=[FMU_SRC, req])
-        dest = out_dir / f"{script_name}.fmu"
-        os.replace(built, dest)
-    return dest
+            raise RuntimeError(f"{fmu.name}: {builder.__name__.split('.')[0]} made no binaries (its builder runs "
+                               f"from {Path(builder.__file__).parent}, not the installed package)")
 
 
 def check_fmi_version(fmi_version) -> int:

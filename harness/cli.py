@@ -216,7 +216,7 @@ def make_parser() -> argparse.ArgumentParser:
     w = sub.add_parser("sweep", help="run a parameter sweep of a scenario on Dask (a local cluster by default)",
                        description="Run every run of SPEC.toml (scenario, [fixed], [grid] lists, [sample] ranges) "
                                    "on Dask and write DIR/runs.csv, one row per run, as runs finish; the same "
-                                   "command again resumes. See the README, section 'Parameter sweeps'.")
+                                   "command again resumes. See docs/sweep.md.")
     w.add_argument("spec", metavar="SPEC.toml", help="the sweep (TOML)")
     w.add_argument("--out", required=True, metavar="DIR", help="output folder (runs.csv, figures)")
     w.add_argument("--scheduler", metavar="ADDRESS", default=None,

@@ -28,7 +28,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import eig
 from scipy.optimize import least_squares
 
-#: The second-order discretization's tip-frame weight (contract reading of the paper, README).
+#: The second-order discretization's tip-frame weight (contract reading of the paper, docs/model.md).
 TIP_WEIGHT = math.sqrt(1.5) - 1.0
 #: A hub this heavy (kg m^2) does not turn: the link's root is clamped to 1e-12 relative.
 HELD = 1e12

@@ -30,8 +30,8 @@ from fmu_src.slaves.energy_controller import CONTROLLER_OUTPUTS
 from fmu_src.slaves.flexible_arm import PLANT_OUTPUTS
 from fmu_src.trajectory import LOOP, STRAIGHT, Trajectory
 
-#: Communication step (s) of the scenarios unless overridden: see the README's
-#: step study (max |phi_11| changes by far less than 0.5 % when it is halved).
+#: Communication step (s) of the scenarios unless overridden: see the step study in docs/coupling.md
+#: (max |phi_11| changes by far less than 0.5 % when it is halved).
 DEFAULT_STEP = 5e-5
 #: Recording interval (s) of results.csv, when the step is at most that (see :func:`output_interval_for`).
 DEFAULT_OUTPUT_INTERVAL = 1e-3
