@@ -173,12 +173,14 @@ def input_data(inputs, n_links):
         on, K, C, t0, a0, v0, acc = True, f(itf.K), f(itf.C), float(itf.t0), f(itf.a0), f(itf.v0), f(itf.acc)
         if itf.offset is not None and itf.h_offset > 0.0:
             off, t_off, h_off = f(itf.offset), float(itf.t_offset), float(itf.h_offset)
+            voff = z2 if itf.voffset is None else f(itf.voffset)
         else:
-            off, t_off, h_off = z2, 0.0, 0.0
+            off, t_off, h_off, voff = z2, 0.0, 0.0, z2
     else:
         z = np.zeros(n_links)
-        on, K, C, t0, a0, v0, acc, off, t_off, h_off = False, z, z, 0.0, z2, z2, z2, z2, 0.0, 0.0
-    return (f(inputs.tau), f(np.ravel(inputs.M)), f(inputs.F_tip), on, K, C, t0, a0, v0, acc, off, t_off, h_off)
+        on, K, C, t0, a0, v0, acc, off, t_off, h_off, voff = False, z, z, 0.0, z2, z2, z2, z2, 0.0, 0.0, z2
+    return (f(inputs.tau), f(np.ravel(inputs.M)), f(inputs.F_tip), on, K, C, t0, a0, v0, acc, off, t_off, h_off,
+            voff)
 
 
 #: Entries of the ``stats`` counters (int64, length 5) the integrators accumulate into.
@@ -413,7 +415,7 @@ def _rhs(t, y, out, md, u, ws):
     (:func:`model_data`), the second-order payload's inertia by Sherman-Morrison."""
     (n, N, w, mass, rot, length, spring_b, spring_c, bar_length, tip_last, gravity, tau_S, tau_C, v_s, k_f,
      payload_sm, lS) = md
-    tau, Mflat, F_tip, itf_on, K, C, t0, a0, v0, acc, off, t_off, h_off = u
+    tau, Mflat, F_tip, itf_on, K, C, t0, a0, v0, acc, off, t_off, h_off, voff = u
     (z, dz, c, s, gam, dgam, Q, ext, IA, Ia, U, D, pA, cvec, dvec, gdd, Om, fx, fy, zero_tip, zero_joint, ysm,
      stats) = ws
     stats[0] += 1
@@ -470,14 +472,20 @@ def _rhs(t, y, out, md, u, ws):
     P_ifd = 0.0
     if itf_on:
         d = t - t0
-        fade = 1.0 - (t - t_off) / h_off if h_off > 0.0 else 0.0  # InterfaceSprings.offset
-        dfade = -1.0 / h_off if h_off > 0.0 else 0.0
+        # InterfaceSprings.anchor: the offsets blended out by cubic Hermite weights
+        fade = dfade = vfade = dvfade = 0.0
+        if h_off > 0.0:
+            sf = (t - t_off) / h_off
+            fade = 1.0 - sf * sf * (3.0 - 2.0 * sf)
+            dfade = 6.0 * sf * (sf - 1.0) / h_off
+            vfade = h_off * sf * (1.0 - sf) * (1.0 - sf)
+            dvfade = (1.0 - sf) * (1.0 - 3.0 * sf)
         for i in range(n):
             px, py, vx, vy = _tip_state(i, c, s, dbeta, bar_length, tip_last)
-            ax = a0[i, 0] + v0[i, 0] * d + 0.5 * acc[i, 0] * d * d + off[i, 0] * fade
-            ay = a0[i, 1] + v0[i, 1] * d + 0.5 * acc[i, 1] * d * d + off[i, 1] * fade
-            dax = v0[i, 0] + acc[i, 0] * d + off[i, 0] * dfade
-            day = v0[i, 1] + acc[i, 1] * d + off[i, 1] * dfade
+            ax = a0[i, 0] + v0[i, 0] * d + 0.5 * acc[i, 0] * d * d + off[i, 0] * fade + voff[i, 0] * vfade
+            ay = a0[i, 1] + v0[i, 1] * d + 0.5 * acc[i, 1] * d * d + off[i, 1] * fade + voff[i, 1] * vfade
+            dax = v0[i, 0] + acc[i, 0] * d + off[i, 0] * dfade + voff[i, 0] * dvfade
+            day = v0[i, 1] + acc[i, 1] * d + off[i, 1] * dfade + voff[i, 1] * dvfade
             rx = vx - dax
             ry = vy - day
             fx[i] = -K[i] * (px - ax) - C[i] * rx

@@ -92,12 +92,16 @@ class InterfaceSprings:
     acc (t - t0)^2 / 2``. Shapes: ``K``, ``C`` (n_links,); ``a0``, ``v0``, ``acc``
     (n_links, 2), global frame, SI.
 
-    ``offset`` (n_links, 2) m, fading linearly to zero over ``[t_offset, t_offset +
-    h_offset]``, is added to that path. The plant sets it (see
-    :meth:`PlantSimulator.advance`) so that the anchor starts each step where the
-    previous step left it: a path re-sampled every step would jump by the sampling
-    error (``O(h^3)``), and each jump would change the springs' energy by work that
-    nobody did.
+    ``offset`` (n_links, 2) m and ``voffset`` (n_links, 2) m/s, blended out over
+    ``[t_offset, t_offset + h_offset]`` by cubic Hermite weights, are added to that
+    path. The plant sets them (see :meth:`PlantSimulator.advance`) so that the anchor
+    starts each step where the previous step left it, at the velocity it had there,
+    and ends the step on the sampled path with the sampled velocity. A path
+    re-sampled every step would jump by the sampling error (``O(h^3)``), and each jump
+    would change the springs' energy by work that nobody did; a path joined in
+    position only (a linear fade) would turn at every step, and those kinks, one per
+    communication step, shake the chain's fast modes (at 1e-2 s steps on 16 bars: 5 %
+    of the root spring's largest angle).
     """
 
     K: np.ndarray
@@ -109,6 +113,7 @@ class InterfaceSprings:
     offset: np.ndarray | None = None
     t_offset: float = 0.0
     h_offset: float = 0.0
+    voffset: np.ndarray | None = None
 
     def _sampled_path(self, t):
         d = t - self.t0
@@ -118,30 +123,40 @@ class InterfaceSprings:
         """Anchor positions (m) and velocities (m/s) at ``t`` (s), each (n_links, 2)."""
         a, da = self._sampled_path(t)
         if self.offset is not None and self.h_offset > 0.0:
-            s = (t - self.t_offset) / self.h_offset
-            a = a + self.offset * (1.0 - s)
-            da = da - self.offset / self.h_offset
+            h = self.h_offset
+            s = (t - self.t_offset) / h
+            # Hermite basis: h00 = 1 - 3 s^2 + 2 s^3 carries the position offset, h10 = s (1 - s)^2
+            # the velocity offset; both vanish with their slopes at s = 1
+            a = a + self.offset * (1.0 - s * s * (3.0 - 2.0 * s))
+            da = da + self.offset * (6.0 * s * (s - 1.0) / h)
+            if self.voffset is not None:
+                a = a + self.voffset * (h * s * (1.0 - s) ** 2)
+                da = da + self.voffset * ((1.0 - s) * (1.0 - 3.0 * s))
         return a, da
 
     def continued_from(self, previous: "InterfaceSprings", t: float, h: float) -> "InterfaceSprings":
         """These springs over the step ``[t, t + h]`` (s), with the anchor path starting
-        where ``previous``'s is at ``t`` (the offset fades out by ``t + h``)."""
-        offset = previous.anchor(t)[0] - self._sampled_path(t)[0]
+        where ``previous``'s is at ``t``, at its velocity there (the offsets fade out by
+        ``t + h``)."""
+        (pa, pv), (sa, sv) = previous.anchor(t), self._sampled_path(t)
         # the constructor, not dataclasses.replace: this runs every step, and replace costs more
-        return InterfaceSprings(self.K, self.C, self.t0, self.a0, self.v0, self.acc, offset, float(t), float(h))
+        return InterfaceSprings(self.K, self.C, self.t0, self.a0, self.v0, self.acc, pa - sa, float(t), float(h),
+                                pv - sv)
 
     def to_dict(self) -> dict:
         """Plain lists and floats (JSON-ready, exact), for an FMU state."""
         d = {k: np.asarray(getattr(self, k), float).tolist() for k in ("K", "C", "a0", "v0", "acc")}
         d.update(t0=float(self.t0), t_offset=float(self.t_offset), h_offset=float(self.h_offset),
-                 offset=None if self.offset is None else np.asarray(self.offset, float).tolist())
+                 offset=None if self.offset is None else np.asarray(self.offset, float).tolist(),
+                 voffset=None if self.voffset is None else np.asarray(self.voffset, float).tolist())
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "InterfaceSprings":
         arr = lambda k: None if d[k] is None else np.array(d[k], float)  # noqa: E731
         return cls(arr("K"), arr("C"), d["t0"], arr("a0"), arr("v0"), arr("acc"), arr("offset"),
-                   d["t_offset"], d["h_offset"])
+                   d["t_offset"], d["h_offset"],
+                   None if d.get("voffset") is None else np.array(d["voffset"], float))
 
     def active(self) -> bool:
         return bool(np.asarray(self.K).any() or np.asarray(self.C).any())

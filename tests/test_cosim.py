@@ -13,7 +13,7 @@ from fmu_src.plant import PlantSimulator
 from fmu_src.trajectory import Trajectory
 from harness.build import build_controller, system_connections
 from harness.master import CoSimulationError, CoSimulationUnstable, cosimulate, read_results
-from harness.scenarios import energy_monitor, make_scenario
+from harness.scenarios import energy_monitor, make_scenario, reference_run
 from harness.ssp import read_ssp
 
 HOLD = [0.2, -0.3]
@@ -233,3 +233,46 @@ def test_build_cli_writes_both_fmus_and_both_systems(tmp_path, capsys):
     assert list(torque.components) == ["plant", "controller"] and list(interface.components) == ["controller", "plant"]
     assert {c.end_connector for c in interface.connections if c.end_element == "plant"} == {
         f"{v}[{i}]" for v in ("K_if", "C_if", "x_if", "y_if", "vx_if", "vy_if", "ax_if", "ay_if") for i in (1, 2)} | {"t_if"}
+
+
+def test_interface_anchor_path_joins_in_position_and_velocity():
+    """Each step's anchor path starts where the previous one was, at the velocity it had, and ends
+    on the controller's sample: no jump and no kink at any communication point."""
+    from fmu_src.plant import InterfaceSprings
+
+    sc = make_scenario("straight")
+    traj = sc.trajectory_model(sc.arm_parameters())
+    h, prev, worst_x, worst_v, worst_end = 1e-2, None, 0.0, 0.0, 0.0
+    for t in np.arange(0.0, 1.0, h):
+        x, v, a = traj.desired_state(t + h)  # Gauss-Seidel: the controller has stepped to t + h
+        path = InterfaceSprings(np.full(2, sc.Kc), np.zeros(2), t + h, x, v, a)
+        if prev is not None:
+            path = path.continued_from(prev, t, h)
+            (xa, va), (xb, vb) = prev.anchor(t), path.anchor(t)
+            worst_x, worst_v = max(worst_x, np.abs(xb - xa).max()), max(worst_v, np.abs(vb - va).max())
+        xe, ve = path.anchor(t + h)
+        worst_end = max(worst_end, np.abs(xe - x).max(), np.abs(ve - v).max())
+        prev = path
+    # a path joined in position only turns by up to 1e-3 m/s at every step here
+    assert worst_x < 1e-14 and worst_v < 1e-12 and worst_end < 1e-12, (worst_x, worst_v, worst_end)
+
+
+def test_interface_system_at_1e_2_s_matches_the_continuous_law_on_16_bars(tmp_path):
+    """The straight task on the second-order 16-bar chain, interface springs at 1e-2 s steps,
+    against the monolithic closed loop (the law evaluated continuously): the root spring's
+    angle within 1 % of its largest value, the tips within 0.1 mm. Anchor paths that only
+    join in position shake the chain's fast modes at every step: -4.8 % here."""
+    from harness.build import build_system
+
+    T = 1.3  # past the root spring's largest angle (t = 1.28 s)
+    sc = make_scenario("straight", n_segments=16, discretization="second-order", stop_time=T)
+    ref = reference_run(sc, stop_time=T, output_interval=1e-2, rtol=1e-7, atol=1e-9)
+    params = sc.fmu_parameters()
+    ssp = build_system(2, 16, "second-order", tmp_path, plant_parameters=params["plant"],
+                       controller_parameters=params["controller"], stop_time=T, kind="interface")["ssp"]
+    r = cosimulate(ssp, T, 1e-2, coupling="gauss-seidel", output_interval=1e-2)
+    assert len(r) == len(ref)
+    phi_ref = ref["plant.phi[1,1]"]
+    dphi = np.abs(r["plant.phi[1,1]"] - phi_ref).max() / np.abs(phi_ref).max()
+    dtip = max(np.abs(r[f"plant.{xy}_tip[{i}]"] - ref[f"plant.{xy}_tip[{i}]"]).max() for xy in "xy" for i in (1, 2))
+    assert dphi < 1e-2 and dtip < 1e-4, (dphi, dtip)

@@ -193,10 +193,14 @@ class FlexibleArmModel(ModelSlave):
         if state["anchor_path"] is not None:
             path = InterfaceSprings.from_dict(state["anchor_path"])
             n = self.N_LINKS
-            shapes = {"K": (n,), "C": (n,), "a0": (n, 2), "v0": (n, 2), "acc": (n, 2)}
-            if any(np.shape(getattr(path, k)) != s for k, s in shapes.items()):
+            shapes = {"K": (n,), "C": (n,), "a0": (n, 2), "v0": (n, 2), "acc": (n, 2), "offset": (n, 2),
+                      "voffset": (n, 2)}
+            if any(getattr(path, k) is not None and np.shape(getattr(path, k)) != s for k, s in shapes.items()):
                 raise ValueError("the FMU state's interface anchors are another topology's")
             path.check_finite()
+            for k in ("offset", "voffset"):
+                if getattr(path, k) is not None and not np.all(np.isfinite(getattr(path, k))):
+                    raise ValueError("the FMU state's interface anchor offsets are not finite")
 
     def restore_model_state(self, state) -> None:
         if state is None or self.plant is None:
