@@ -30,7 +30,7 @@ from fmu_src.plant import PlantSimulator
 from fmu_src.trajectory import Trajectory
 from harness import checks as ck
 from harness.build import build_system
-from harness.master import cosimulate
+from harness.engine.master import cosimulate
 from harness.scenarios import DEFAULT_STEP, SCHEMES, energy_monitor, make_scenario, reference_run
 
 

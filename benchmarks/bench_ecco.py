@@ -29,8 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from harness.build import build_system  # noqa: E402
 from harness.coupling_study import scheme_errors  # noqa: E402
-from harness.libcosim_engine import cosimulate_ecco  # noqa: E402
-from harness.master import CoSimulationError  # noqa: E402
+from harness.engine.libcosim_engine import cosimulate_ecco  # noqa: E402
+from harness.engine.master import CoSimulationError  # noqa: E402
 from harness.scenarios import energy_monitor, make_scenario  # noqa: E402
 from harness.verify_jobs import run_reference  # noqa: E402
 

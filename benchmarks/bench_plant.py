@@ -20,7 +20,7 @@ import numpy as np
 
 from fmu_src import ArmParameters, PlantSimulator
 from harness.build import build_plant
-from harness.fmu_instance import FMUInstance
+from harness.engine.fmu_instance import FMUInstance
 
 
 def rhs_cost(N, repeats=None):

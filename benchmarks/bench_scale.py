@@ -58,7 +58,7 @@ def fit_exponent(N, t) -> float:
 # ------------------------------------------------------------------ plant FMU alone
 def plant_fmu(segments, stop_time: float = 1.0, build_dir=None) -> list:
     from harness.build import build_plant
-    from harness.fmu_instance import FMUInstance
+    from harness.engine.fmu_instance import FMUInstance
 
     rows = []
     with tempfile.TemporaryDirectory(prefix="flexarm_scale_") as tmp:
@@ -197,7 +197,7 @@ def mujoco_comparison(segments, stop_time: float = 1.0) -> list:
 
 # ------------------------------------------------------------------ closed loop
 def closed_loop(segments, stop_time: float = 2.0, ref_tolerance: float = 1e-9) -> list:
-    from harness.master import read_results
+    from harness.engine.master import read_results
     from harness.scenarios import run_scenario
 
     rows = []

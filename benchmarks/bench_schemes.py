@@ -22,7 +22,7 @@ import numpy as np
 
 from harness.build import build_system
 from harness.coupling_study import scheme_errors
-from harness.master import CoSimulationError, cosimulate
+from harness.engine.master import CoSimulationError, cosimulate
 from harness.scenarios import SCHEMES, energy_monitor, make_scenario, reference_run
 
 

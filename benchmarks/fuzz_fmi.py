@@ -16,7 +16,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from harness.build import build_controller, build_plant  # noqa: E402
-from harness.fmi_fuzz import campaign, extracted  # noqa: E402
+from harness.engine.fmi_fuzz import campaign, extracted  # noqa: E402
 
 
 def main():

@@ -6,7 +6,7 @@ whose slave modules share a name silently share code in one process
 (``shared/docs/fmi-notes.md``). The model library ``fmu_src`` is copied into
 the FMU's ``resources/``; the FMU needs numpy, scipy and numba in a Python 3.
 
-On Linux the FMU's binary is then the FMI guard of :mod:`harness.native`, with
+On Linux the FMU's binary is then the FMI guard of :mod:`harness.engine.native`, with
 pythonfmu's export library beside it as ``pythonfmu-export.so``, and
 ``resources/flexarm_runtime.txt`` says what the guard needs: the model
 description's variables and the Python environment the FMU was built from
@@ -27,7 +27,7 @@ import warnings
 import zipfile
 from pathlib import Path
 
-import pythonfmu.builder  # the installed package, before any FMU's embedded copy (see harness.fmu_instance)
+import pythonfmu.builder  # the installed package, before any FMU's embedded copy (see harness.engine.fmu_instance)
 
 import fmu_src
 from fmu_src.parameters import DISCRETIZATIONS, ParameterError
@@ -160,7 +160,7 @@ def install_guard(fmu: Path) -> bool:
 
     Returns False, with a :class:`GuardMissingWarning`, when there is no C compiler (or no
     guard for this platform): the FMU then keeps pythonfmu's binary."""
-    from harness import native
+    from harness.engine import native
 
     try:
         guard = native.guard_library()
@@ -310,7 +310,7 @@ _INTERFACE_LINKS = (("x_des", "x_if"), ("y_des", "y_if"), ("vx_des", "vx_if"), (
 
 def system_connections(n_links: int, n_segments: int, kind: str = "torque"):
     """The closed loop's connections: measurements to the controller, actions to the plant."""
-    from harness.ssp import Connection
+    from harness.engine.ssp import Connection
     from fmu_src.slaves._fmi import index_names
 
     link, spring = (n_links,), (n_links, n_segments)
@@ -335,7 +335,7 @@ def default_parameters(fmu) -> dict:
     array element by element, ``L[1]``, as the FMI 2.0 FMUs name them)."""
     from fmpy import read_model_description
 
-    from harness.fmu_instance import scalar_start_values
+    from harness.engine.fmu_instance import scalar_start_values
 
     out = {}
     for name, (v, start) in scalar_start_values(read_model_description(str(fmu))).items():
@@ -351,7 +351,7 @@ def write_system(plant_fmu, controller_fmu, n_links: int, n_segments: int, path,
     Component order (a Gauss-Seidel master steps in it): plant first for ``torque``
     (the controller then sees the plant's new state); controller first for
     ``interface`` (the plant then integrates towards the anchors' new state)."""
-    from harness.ssp import SystemDescription, write_ssp
+    from harness.engine.ssp import SystemDescription, write_ssp
 
     # Every parameter is written out (defaults from the FMUs, then the given values), so the
     # .ssp alone says what the system is.

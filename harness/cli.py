@@ -72,7 +72,7 @@ def _parse_set(items):
 
 def _failed(exc) -> int:
     """Report a co-simulation that stopped (one line, where its results are kept); its exit code."""
-    from harness.master import CoSimulationInterrupted
+    from harness.engine.master import CoSimulationInterrupted
 
     kept = ""
     if exc.csv_path is not None and exc.result is not None and len(exc.result):
@@ -85,7 +85,7 @@ def _failed(exc) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from harness.master import CoSimulationError
+    from harness.engine.master import CoSimulationError
     from harness.scenarios import run_scenario
 
     overrides = _parse_set(args.set)
@@ -122,7 +122,7 @@ def _number(text, option: str, positive: bool = True):
 
 def _cmd_cosim(args) -> int:
     from harness.cosim import run_system
-    from harness.master import CoSimulationError
+    from harness.engine.master import CoSimulationError
 
     stop_time = _number(args.stop_time, "--stop-time")
     step = _number(args.step, "--step")
@@ -228,7 +228,7 @@ def make_parser() -> argparse.ArgumentParser:
     w.add_argument("--quiet", action="store_true", help="no progress display")
     w.set_defaults(func=_cmd_sweep)
 
-    from harness.master import COUPLINGS
+    from harness.engine.master import COUPLINGS
 
     c = sub.add_parser("cosim", help="co-simulate any SSP 1.0 system of co-simulation FMUs on the project's master",
                        description="Run SYSTEM.ssp (any SSP 1.0 system of FMI co-simulation FMUs) with a fixed "
@@ -262,7 +262,7 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 
 
 def main(argv=None) -> int:
-    from harness.package import PackageError
+    from harness.engine.package import PackageError
 
     args = make_parser().parse_args(argv)
     old_show = warnings.showwarning

@@ -1,9 +1,9 @@
 """Run any SSP 1.0 system on the project's master: what ``flexarm cosim`` does (knows nothing about arms).
 
-:func:`run_system` reads an ``.ssp`` through :func:`harness.ssp.read_ssp` (so the package is
-checked by :mod:`harness.package` like every other one), applies ``ELEMENT.NAME=VALUE`` settings
+:func:`run_system` reads an ``.ssp`` through :func:`harness.engine.ssp.read_ssp` (so the package is
+checked by :mod:`harness.engine.package` like every other one), applies ``ELEMENT.NAME=VALUE`` settings
 checked against the components' model descriptions (:func:`parse_settings`), co-simulates with
-:func:`harness.master.cosimulate` (the same :class:`harness.fmu_instance.FMUInstance` path as
+:func:`harness.engine.master.cosimulate` (the same :class:`harness.engine.fmu_instance.FMUInstance` path as
 every run of the project) and writes ``results.csv`` (``time``, then every Real output as
 ``<component>.<variable>``) and ``summary.json`` into the output folder.
 """
@@ -17,9 +17,9 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
-from .master import CoSimulationError, CoSimulationInterrupted, cosimulate
-from .package import private_folder
-from .ssp import read_ssp
+from .engine.master import CoSimulationError, CoSimulationInterrupted, cosimulate
+from .engine.package import private_folder
+from .engine.ssp import read_ssp
 
 #: Causalities whose value may be set before a run (FMI 2.0 and 3.0 alike).
 SETTABLE = ("parameter", "input", "structuralParameter")
@@ -61,7 +61,7 @@ def parse_settings(items, components: dict) -> dict:
         since names may hold dots), ``NAME`` one of its variables with causality parameter or
         input, ``VALUE`` of that variable's type (``true``/``false`` for a Boolean).
     components : dict
-        Component name -> its ``.fmu`` (as :attr:`harness.ssp.SystemDescription.components`).
+        Component name -> its ``.fmu`` (as :attr:`harness.engine.ssp.SystemDescription.components`).
 
     Returns
     -------
@@ -105,7 +105,7 @@ def run_system(ssp, out_dir, stop_time: float | None, step: float, coupling: str
     Parameters
     ----------
     ssp : str or Path
-        The ``.ssp`` (checked by :mod:`harness.package` before anything of it is used).
+        The ``.ssp`` (checked by :mod:`harness.engine.package` before anything of it is used).
     out_dir : str or Path
         Output folder (created if needed).
     stop_time : float or None
@@ -119,7 +119,7 @@ def run_system(ssp, out_dir, stop_time: float | None, step: float, coupling: str
     output_interval : float, optional
         Recording interval (s), a whole multiple of ``step``; default ``step``.
     progress : bool or callable
-        As :func:`harness.master.cosimulate`.
+        As :func:`harness.engine.master.cosimulate`.
 
     Returns
     -------
@@ -129,11 +129,11 @@ def run_system(ssp, out_dir, stop_time: float | None, step: float, coupling: str
 
     Raises
     ------
-    harness.package.PackageError
+    harness.engine.package.PackageError
         The package is refused.
     SettingError, ValueError
         Bad settings or numbers (nothing is run).
-    harness.master.CoSimulationError
+    harness.engine.master.CoSimulationError
         The run failed or was interrupted; ``results.csv`` holds the rows up to then and
         ``summary.json`` records the failure.
     """

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .master import CoSimulationError, cosimulate
+from .engine.master import CoSimulationError, cosimulate
 from .scenarios import DEFAULT_OUTPUT_INTERVAL, energy_monitor, make_scenario, reference_run
 
 

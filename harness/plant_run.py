@@ -1,6 +1,6 @@
 """Run the plant FMU on its own and record every output as a numpy structured array.
 
-A one-FMU driver (the two-FMU master belongs to ``harness/master.py``): the
+A one-FMU driver (the two-FMU master belongs to ``harness/engine/master.py``): the
 inputs come from a function of time, held over each communication step.
 """
 from __future__ import annotations
@@ -9,7 +9,7 @@ from typing import Callable
 
 import numpy as np
 
-from harness.fmu_instance import FMUInstance
+from harness.engine.fmu_instance import FMUInstance
 
 
 def output_names(fmu: FMUInstance) -> list[str]:

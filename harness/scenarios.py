@@ -6,7 +6,7 @@ Both start at rest on the trajectory's first point (rigid inverse kinematics,
 undeformed links), with every plant parameter at the paper's Section 4 value.
 
 :func:`run_scenario` builds (or reuses) the FMUs, writes the scenario's SSP,
-co-simulates it with :func:`harness.master.cosimulate` and writes
+co-simulates it with :func:`harness.engine.master.cosimulate` and writes
 ``results.csv``, ``summary.json`` and the figures. :func:`reference_run` is the
 same closed loop integrated as one ODE (:mod:`fmu_src.closed_loop`), recorded
 under the same column names, so the two compare column by column.
@@ -260,7 +260,7 @@ class PreparedSystems:
     For each topology and coupling kind (``torque``, ``interface``), the first :meth:`get`
     builds both FMUs and the system with the FMUs' default parameters into ``folder`` and
     extracts it there; later runs pass their parameters as start values
-    (:func:`harness.master.cosimulate` ``parameters``) and instantiate the extracted FMUs again.
+    (:func:`harness.engine.master.cosimulate` ``parameters``) and instantiate the extracted FMUs again.
     The values set are the same, in the same order, as through a system built with them, so
     the results are the same. ``folder`` must belong to this process alone.
     """
@@ -275,7 +275,7 @@ class PreparedSystems:
         """``(system, work_dir, paths)``: the read system, the folder its FMUs are extracted
         into, and the built files (:func:`harness.build.build_system`)."""
         from harness.build import build_system, topology_tag
-        from harness.ssp import read_ssp
+        from harness.engine.ssp import read_ssp
 
         key = (topology_tag(2, n_segments, discretization), kind)
         if key not in self._systems:
@@ -301,12 +301,12 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
     :func:`output_interval_for` the step. ``systems`` (engine ``"fmpy"``): take the FMUs and
     the system from this :class:`PreparedSystems` instead of building them into ``build_dir``
     (many runs in one process). ``overrides`` go to :func:`make_scenario`.
-    Returns the summary. Raises :class:`harness.master.CoSimulationError` (with the
+    Returns the summary. Raises :class:`harness.engine.master.CoSimulationError` (with the
     results kept on disk) when the run fails, goes unstable or is interrupted;
     ``summary.json`` then records the failure.
     """
     from harness.build import build_system, topology_tag
-    from harness.master import CoSimulationError, CoSimulationInterrupted, cosimulate
+    from harness.engine.master import CoSimulationError, CoSimulationInterrupted, cosimulate
 
     sc = make_scenario(name, **overrides)
     if output_interval is None:
@@ -340,7 +340,7 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
                       "tag": topology_tag(2, sc.n_segments, sc.discretization)})
         try:
             if engine == "libcosim":
-                from harness.libcosim_engine import cosimulate_libcosim
+                from harness.engine.libcosim_engine import cosimulate_libcosim
                 result = cosimulate_libcosim(paths["ssp"], sc.stop_time, step, output_interval=output_interval,
                                              csv_path=csv_path, progress=progress, monitor=energy_monitor(Kc=sc.Kc))
             else:

@@ -192,7 +192,7 @@ def scenario_arguments(settings: dict) -> dict:
 def check_run(scenario: str, settings: dict) -> None:
     """Refuse a run's settings that ``flexarm simulate`` would refuse, before anything runs:
     :class:`fmu_src.parameters.ParameterError` (or ``ValueError``) naming the parameter and value."""
-    from harness.master import _grid_count
+    from harness.engine.master import _grid_count
     from harness.scenarios import DEFAULT_STEP, SCHEMES, make_scenario, output_interval_for
 
     kw = scenario_arguments(settings)
@@ -398,7 +398,7 @@ def execute_run(scenario: str, settings: dict, systems, work_dir, keep: bool = F
     ``results.csv`` and ``summary.json`` when ``keep``. A run the energy monitor stops is
     ``unstable``, any other error ``failed``; either way the metrics of what was recorded are kept.
     """
-    from harness.master import CoSimulationError, CoSimulationUnstable
+    from harness.engine.master import CoSimulationError, CoSimulationUnstable
     from harness.scenarios import make_scenario, run_scenario, summarize
 
     _fault(settings)

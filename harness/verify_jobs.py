@@ -10,7 +10,7 @@ import time
 import numpy as np
 
 from harness import checks as ck
-from harness.master import CoSimulationError, cosimulate
+from harness.engine.master import CoSimulationError, cosimulate
 
 #: The pose-holding experiment of the passivity search: the paper's gains holding
 #: the stretched arm, released from a small bend of link 1 (1e-3 rad per spring,
@@ -97,7 +97,7 @@ def closed_loop_quantities(name, n_segments, discretization, stop_time, step, to
     from pathlib import Path
 
     from fmu_src.model import ArmModel
-    from harness.master import read_results
+    from harness.engine.master import read_results
     from harness.scenarios import make_scenario, run_scenario
 
     t0 = time.perf_counter()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from harness.build import build_controller
-from harness.fmu_instance import FMUInstance
+from harness.engine.fmu_instance import FMUInstance
 
 W = math.sqrt(1.5) - 1.0  # the second-order tip-frame weight (contract)
 

@@ -12,9 +12,9 @@ from fmu_src.parameters import ArmParameters
 from fmu_src.plant import PlantSimulator
 from fmu_src.trajectory import Trajectory
 from harness.build import build_controller, system_connections
-from harness.master import CoSimulationError, CoSimulationUnstable, cosimulate, read_results
+from harness.engine.master import CoSimulationError, CoSimulationUnstable, cosimulate, read_results
 from harness.scenarios import energy_monitor, make_scenario
-from harness.ssp import read_ssp
+from harness.engine.ssp import read_ssp
 
 HOLD = [0.2, -0.3]
 PHI0 = 0.01
@@ -122,7 +122,7 @@ class FailAtHalf(Fmi2Slave):
 def test_fmu_failure_stops_cleanly_and_says_where(system_2x4, tmp_path):
     """A doStep that fails mid-run: the master keeps everything up to it, on disk too."""
     from pythonfmu.builder import FmuBuilder
-    from harness.ssp import Connection, SystemDescription, write_ssp
+    from harness.engine.ssp import Connection, SystemDescription, write_ssp
 
     src = tmp_path / "FailAtHalf.py"
     src.write_text(FAILING_SLAVE)
@@ -177,7 +177,7 @@ def test_simulate_cli_writes_results_summary_and_figures(tmp_path):
 
 
 def test_controller_fmu_refuses_nan_inputs_and_keeps_working(system_2x4):
-    from harness.fmu_instance import FMUError, FMUInstance
+    from harness.engine.fmu_instance import FMUError, FMUInstance
 
     outs = ["tau[1]", "tau[2]", "M[1,1]", "U_c", "W_ref"]
     with FMUInstance(system_2x4["controller"], "controller") as fmu:

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.master import read_results
-from harness.ssp import Connection, SystemDescription, write_ssp
+from harness.engine.master import read_results
+from harness.engine.ssp import Connection, SystemDescription, write_ssp
 
 ROOT = Path(__file__).resolve().parents[1]
 FLEXARM = [sys.executable, "-m", "harness.cli"]

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from harness.build import build_system
-from harness.fmu_instance import FMUError, FMUInstance
-from harness.master import cosimulate
+from harness.engine.fmu_instance import FMUError, FMUInstance
+from harness.engine.master import cosimulate
 
 pytest.importorskip("pythonfmu3")
 

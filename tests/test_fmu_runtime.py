@@ -1,5 +1,5 @@
 """The FMUs as guests in a host: the FMI 2.0 state machine, bounded work, refused arguments and
-states, memory per instance, and a clean process exit (harness/native/fmi2_guard.c)."""
+states, memory per instance, and a clean process exit (harness/engine/native/fmi2_guard.c)."""
 import os
 import shutil
 import subprocess
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.fmu_instance import FMUError, FMUInstance
+from harness.engine.fmu_instance import FMUError, FMUInstance
 
 BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
 
@@ -202,7 +202,7 @@ def test_a_host_without_python_and_a_wrong_flexarm_python_gets_a_clear_error(pla
 
     from fmpy import read_model_description
 
-    from harness.native import compile_c
+    from harness.engine.native import compile_c
 
     exe = compile_c([Path(__file__).parent / "native_host" / "fmi2_host.c"], tmp_path / "host")
     with zipfile.ZipFile(plant_2x4) as z:

@@ -11,8 +11,8 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from harness.build import build_controller, build_plant
-from harness.fmu_instance import FMUInstance
-from harness.master import cosimulate
+from harness.engine.fmu_instance import FMUInstance
+from harness.engine.master import cosimulate
 from harness.scenarios import make_scenario
 
 HERE = Path(__file__).parent
@@ -88,7 +88,7 @@ def test_fmu_state_rollback_is_bit_identical(system_2x4):
 
 def test_libcosim_runs_the_ssp_unchanged_and_matches_the_jacobi_master(tmp_path):
     from harness.build import build_system
-    from harness.libcosim_engine import cosimulate_libcosim
+    from harness.engine.libcosim_engine import cosimulate_libcosim
 
     sc = make_scenario("loop")
     params = sc.fmu_parameters()
@@ -124,7 +124,7 @@ def test_native_c_host_matches_the_python_host(plant_2x4, tmp_path):
     itself, matches the Python host to 1e-12, refuses calls made in the wrong state with
     fmi2Error, and survives being freed twice. Never skipped: the C compiler is the project's
     own (ziglang), and a missing one fails here."""
-    from harness.native import compile_c
+    from harness.engine.native import compile_c
 
     exe = compile_c([HERE / "native_host" / "fmi2_host.c"], tmp_path / "fmi2_host")
     unzip = tmp_path / "fmu"
@@ -165,7 +165,7 @@ def test_native_c_host_matches_the_python_host(plant_2x4, tmp_path):
 def test_libcosim_runs_the_interface_system_at_a_coarse_step(tmp_path):
     """A plain tool at 1e-3 s: libcosim's Jacobi on the interface system matches our Jacobi master."""
     from harness.build import build_system
-    from harness.libcosim_engine import cosimulate_libcosim
+    from harness.engine.libcosim_engine import cosimulate_libcosim
 
     sc = make_scenario("straight")
     params = sc.fmu_parameters()

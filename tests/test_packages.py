@@ -1,4 +1,4 @@
-"""Packages from anyone (harness.package): every crafted .ssp and .fmu below is refused by both
+"""Packages from anyone (harness.engine.package): every crafted .ssp and .fmu below is refused by both
 engines and by FMUInstance with a one-line error, and nothing is written outside the extraction
 folder. The packages are made here, from the project's own system."""
 import stat
@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from harness.fmu_instance import FMUInstance
-from harness.libcosim_engine import cosimulate_libcosim
-from harness.master import cosimulate
-from harness.package import PackageError, check_members, extract
+from harness.engine.fmu_instance import FMUInstance
+from harness.engine.libcosim_engine import cosimulate_libcosim
+from harness.engine.master import cosimulate
+from harness.engine.package import PackageError, check_members, extract
 
 SSD = "SystemStructure.ssd"
 

@@ -9,7 +9,7 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from harness.build import build_plant
-from harness.fmu_instance import FMUError, FMUInstance
+from harness.engine.fmu_instance import FMUError, FMUInstance
 from harness.plant_run import piecewise_random_inputs, run_plant
 
 LEDGER = ["E_kin", "E_el", "E_fric", "E_grav", "W_in", "W_damp", "W_fric"]
@@ -136,7 +136,7 @@ def test_the_library_discards_a_step_with_a_nonfinite_input_and_keeps_the_state(
 def test_bad_calls_never_crash_the_host(plant_2x4):
     """Many instances, bad parameters, bad inputs, in one fresh process: it must exit cleanly."""
     script = textwrap.dedent(f"""
-        from harness.fmu_instance import FMUInstance, FMUError
+        from harness.engine.fmu_instance import FMUInstance, FMUError
         for k in range(6):
             with FMUInstance({str(plant_2x4)!r}, f"i{{k}}") as f:
                 try:

@@ -6,7 +6,7 @@ from fmpy.ssp.ssd import read_ssd
 
 from harness.build import build_system, write_system
 from harness.scenarios import make_scenario
-from harness.ssp import read_ssp
+from harness.engine.ssp import read_ssp
 
 
 def _valid(ssp):

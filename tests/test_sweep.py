@@ -20,7 +20,7 @@ import pytest
 
 from harness import checks as ck
 from harness.cli import main
-from harness.master import read_results
+from harness.engine.master import read_results
 from harness.sweep import METRICS, load_spec, parse_spec, run_key
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -23,7 +23,7 @@ or pythonfmu3. What it adds:
   parameters only before initialization ends, FMU states checked before any of
   them is restored (another topology's, or damaged ones, are refused).
 
-The FMU's binary (``harness/native/fmi2_guard.c``, in front of pythonfmu's)
+The FMU's binary (``harness/engine/native/fmi2_guard.c``, in front of pythonfmu's)
 turns a Python-side error logged during a call into that call's fmi2Error, and
 enforces the whole FMI 2.0 state machine and the value references before a call
 reaches Python. The checks here keep an FMU built without it (pythonfmu's own

@@ -5,7 +5,7 @@ function in random order (with a well-formed start most of the time, so that ste
 reached), invalid value references and types, NULL arrays, NaN / inf / huge / tiny values and
 steps, strings that are not UTF-8, FMU states of other instances and of another FMU, freed and
 garbage handles, damaged serialized states. :func:`run_sequence` runs one in a child process
-(``python -m harness.fmi_fuzz``, raw ``ctypes`` calls on the FMU's binary, as a C host would
+(``python -m harness.engine.fmi_fuzz``, raw ``ctypes`` calls on the FMU's binary, as a C host would
 make them) with a timeout, and classifies the outcome:
 
 * ``ok``: the child ran every call and exited normally;
@@ -456,10 +456,10 @@ def run_sequence(fmu_dir, other_dir, ops: list, timeout: float = 120.0, zygote=N
     if zygote is not None:
         return zygote.run(fmu_dir, other_dir, ops, timeout)
     t0 = time.perf_counter()
-    args = [sys.executable, "-m", "harness.fmi_fuzz", str(fmu_dir), str(other_dir)]
+    args = [sys.executable, "-m", "harness.engine.fmi_fuzz", str(fmu_dir), str(other_dir)]
     try:
         res = subprocess.run(args, input=json.dumps(ops), capture_output=True, text=True, timeout=timeout,
-                             cwd=str(Path(__file__).resolve().parent.parent))
+                             cwd=str(Path(__file__).resolve().parents[2]))
     except subprocess.TimeoutExpired:
         return _classify(None, None, "", time.perf_counter() - t0, True, timeout)
     line = next((ln for ln in reversed(res.stdout.splitlines()) if ln.startswith("{")), None)
@@ -468,14 +468,14 @@ def run_sequence(fmu_dir, other_dir, ops: list, timeout: float = 120.0, zygote=N
 
 class Zygote:
     """A process that imports what every FMU imports once, then forks one child per sequence
-    (``python -m harness.fmi_fuzz --zygote``: jobs on stdin, outcomes on stdout, a line each)."""
+    (``python -m harness.engine.fmi_fuzz --zygote``: jobs on stdin, outcomes on stdout, a line each)."""
 
     def __init__(self):
         self.proc = None
 
     def _start(self):
-        self.proc = subprocess.Popen([sys.executable, "-m", "harness.fmi_fuzz", "--zygote"], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, text=True, cwd=str(Path(__file__).resolve().parent.parent))
+        self.proc = subprocess.Popen([sys.executable, "-m", "harness.engine.fmi_fuzz", "--zygote"], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, cwd=str(Path(__file__).resolve().parents[2]))
 
     def run(self, fmu_dir, other_dir, ops, timeout) -> dict:
         if self.proc is None or self.proc.poll() is not None:

@@ -1,13 +1,13 @@
 """SSP 1.0 system packages: write and read ``.ssp`` files (knows nothing about arms).
 
-Reading goes through :mod:`harness.package`: a package from anyone is checked before anything of
+Reading goes through :mod:`harness.engine.package`: a package from anyone is checked before anything of
 it is extracted.
 
 An ``.ssp`` is a zip with ``SystemStructure.ssd`` at its root and the FMUs in
 ``resources/``. The ssd written here lists one ``ssd:Component`` per FMU with
 its connectors, the parameter values as an inline ``ssv:ParameterSet`` in
 ``ssd:ParameterBindings``, and the ``ssd:Connections``. Component order is
-meaningful to :mod:`harness.master`: it is the order of initialization and of
+meaningful to :mod:`harness.engine.master`: it is the order of initialization and of
 Gauss-Seidel stepping.
 """
 from __future__ import annotations
@@ -139,9 +139,9 @@ def _value(pe):
 
 def read_ssp(path, extract_to=None) -> SystemDescription:
     """Read an ``.ssp`` received from anyone: checked and extracted into ``extract_to`` (a new
-    private folder if None) by :mod:`harness.package`; component paths point into it.
+    private folder if None) by :mod:`harness.engine.package`; component paths point into it.
 
-    Raises :class:`harness.package.PackageError` (one line, naming the member or rule) for a
+    Raises :class:`harness.engine.package.PackageError` (one line, naming the member or rule) for a
     package that is refused: unsafe members, XML with a DTD or entities, no ``SystemStructure.ssd``,
     a component whose source is not an FMU inside the package, a connection to a component or
     variable that does not exist."""

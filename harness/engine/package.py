@@ -2,7 +2,7 @@
 
 An ``.ssp`` or ``.fmu`` is a zip archive that users receive from others, so opening one is a
 security boundary. Every engine of the project (the master on fmpy, libcosim) and
-:class:`harness.fmu_instance.FMUInstance` open packages through this module, which refuses a
+:class:`harness.engine.fmu_instance.FMUInstance` open packages through this module, which refuses a
 package before anything of it is written to disk if one member
 
 * has an absolute name, or a ``..`` that leaves the package, or a backslash, a NUL or another

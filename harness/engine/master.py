@@ -1,7 +1,7 @@
 """A fixed-step co-simulation master for FMI 2.0 and 3.0 CS systems described by an SSP (knows nothing about arms).
 
-:func:`cosimulate` loads a system from an ``.ssp`` (:mod:`harness.ssp`),
-instantiates every FMU on fmpy's ``FMU2Slave`` or ``FMU3Slave`` (:class:`harness.fmu_instance.FMUInstance`;
+:func:`cosimulate` loads a system from an ``.ssp`` (:mod:`harness.engine.ssp`),
+instantiates every FMU on fmpy's ``FMU2Slave`` or ``FMU3Slave`` (:class:`harness.engine.fmu_instance.FMUInstance`;
 FMI 3.0 array elements are named as FMI 2.0 scalars, ``phi[1,2]``, in connections, parameters and results),
 initializes them in the SSP's component order, and steps them with a fixed
 communication step ``h``:
@@ -174,8 +174,8 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
 
     Parameters
     ----------
-    ssp : str, Path or harness.ssp.SystemDescription
-        SSP 1.0 file, or a system already read (:func:`harness.ssp.read_ssp`), whose FMUs are
+    ssp : str, Path or harness.engine.ssp.SystemDescription
+        SSP 1.0 file, or a system already read (:func:`harness.engine.ssp.read_ssp`), whose FMUs are
         then extracted once into ``work_dir`` and reused by later runs given the same folder.
     stop_time : float
         End time (s).

@@ -111,7 +111,7 @@ class FMUInstance:
             self.unzip_dir = str(unzip_dir)
         else:
             # an FMU from anyone: its members and model description checked before anything is
-            # extracted (harness.package); this platform's binaries only, the others are never loaded
+            # extracted (harness.engine.package); this platform's binaries only, the others are never loaded
             check_fmu(self.path)
             self.unzip_dir = str(extract(self.path, unzip_dir, include=_for_this_platform))
         self.md = read_model_description(str(Path(self.unzip_dir) / "modelDescription.xml"))

@@ -3,10 +3,10 @@
 An independent co-simulation engine for the same ``.ssp`` the project's master
 runs: libcosim reads the ``SystemStructure.ssd``, the FMUs and the parameter
 sets itself and steps them with its fixed-step algorithm (a Jacobi scheme).
-It gets the package as :mod:`harness.package` checked and extracted it into a
+It gets the package as :mod:`harness.engine.package` checked and extracted it into a
 private folder, never the archive itself (libcosim would extract that as it is).
 Results are recorded with a last-value observer under the same column names as
-:func:`harness.master.cosimulate` (``time``, ``<component>.<variable>``), so the
+:func:`harness.engine.master.cosimulate` (``time``, ``<component>.<variable>``), so the
 two compare column by column, and pass the same checks as they come: non-finite
 values and the ``monitor`` stop the run as :class:`CoSimulationUnstable`, Ctrl-C
 as :class:`CoSimulationInterrupted`. Knows nothing about arms.
@@ -26,10 +26,10 @@ def cosimulate_libcosim(ssp, stop_time: float, step: float, output_interval: flo
                         csv_path=None, progress=False, monitor=None):
     """Co-simulate ``ssp`` in libcosim from t = 0 to ``stop_time`` with a fixed step (s).
 
-    ``monitor(t, row)`` is called at every recorded point as in :func:`harness.master.cosimulate`.
+    ``monitor(t, row)`` is called at every recorded point as in :func:`harness.engine.master.cosimulate`.
     Returns a structured array (``time`` and every Real output of every component).
     Raises :class:`CoSimulationError` (with the results so far) if libcosim stops, the run
-    diverges or is interrupted; :class:`harness.package.PackageError` if the package is refused.
+    diverges or is interrupted; :class:`harness.engine.package.PackageError` if the package is refused.
     """
     try:
         from libcosimpy.CosimEnums import CosimVariableCausality, CosimVariableType
@@ -105,7 +105,7 @@ def cosimulate_ecco(ssp, stop_time: float, power_bonds, step: float = 1e-4, min_
     Parameters
     ----------
     ssp : str or Path
-        The system (checked and extracted by :mod:`harness.package`); its parameter values and
+        The system (checked and extracted by :mod:`harness.engine.package`); its parameter values and
         connections are given to libcosim one by one.
     stop_time : float
         End of the run (s); the last macro step may pass it.
