@@ -28,7 +28,7 @@ import time
 from fmu_src.controller import EnergyController
 from fmu_src.plant import PlantSimulator
 from fmu_src.trajectory import Trajectory
-from harness import checks as ck
+from harness.verification import checks as ck
 from harness.build import build_system
 from harness.engine.master import cosimulate
 from harness.scenarios import DEFAULT_STEP, SCHEMES, energy_monitor, make_scenario, reference_run

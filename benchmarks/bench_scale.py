@@ -9,7 +9,7 @@
   1e-3 s, 1 s simulated; wall time per simulated second of the stepping (load and
   initialization excluded) and the growth exponent fitted over N >= 16.
 * ``mujoco``: the same chain in MuJoCo and in the plant library (paper discretization, the
-  exact mapping of ``harness.mujoco_chain``; friction off, Rayleigh damping on; a bend of
+  exact mapping of ``harness.verification.mujoco_chain``; friction off, Rayleigh damping on; a bend of
   1e-4 rad per spring at most, where MuJoCo's linear springs and the model's ``b sin(phi)``
   agree to 2e-9), free vibration for 1 s with inputs exchanged every 1e-3 s. Accuracy is the
   largest distance of the last link's tip from a tight reference (the plant library with
@@ -103,7 +103,7 @@ def _library_run(params, phi0, stop_time, method, rtol):
 def _mujoco_run(params, phi0, stop_time, integrator, timestep):
     import mujoco
 
-    from harness.mujoco_chain import mjcf
+    from harness.verification.mujoco_chain import mjcf
 
     n, N = params.n_links, params.n_segments
     xml = mjcf(n, N, "paper", L=params.L, EI=params.EI, m_link=params.m_link, c=params.c, m_hub=params.m_hub,

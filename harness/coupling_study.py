@@ -26,9 +26,9 @@ def scheme_errors(result, reference, grid_step: float = DEFAULT_OUTPUT_INTERVAL)
     """How a co-simulation ``result`` compares with the monolithic ``reference`` (recorded every
     ``grid_step`` s): ``{"phi11_error"`` (relative error of max |phi_11|), ``"tip_distance_m"``,
     ``"coupling_energy_over_crossed"`` (final coupling energy over the interface throughput),
-    ``"crossed_J"``, ``"passivity"`` (the :func:`harness.checks.check_cosim_passivity` verdict)``}``.
+    ``"crossed_J"``, ``"passivity"`` (the :func:`harness.verification.checks.check_cosim_passivity` verdict)``}``.
     """
-    from . import checks as ck
+    from .verification import checks as ck
 
     grid = np.clip(np.round(result["time"] / grid_step).astype(int), 0, reference.size - 1)
     phi_ref = float(np.max(np.abs(reference["plant.phi[1,1]"])))

@@ -170,14 +170,14 @@ def energy_monitor(threshold: float = 0.2, floor: float = 0.01, Kc=None):
     """A :func:`cosimulate` monitor that stops a run whose coupling creates energy.
 
     The system ledger ``(E + U_c) - (E + U_c)(0) - (W_ref - W_damp - W_fric - W_cdamp)``
-    is the energy the coupling created (:func:`harness.checks.coupling_energy`). A
+    is the energy the coupling created (:func:`harness.verification.checks.coupling_energy`). A
     stable run keeps it a small fraction of the energy that flowed; an unstable one
     grows exponentially. The run is stopped when it exceeds ``threshold`` times the
     energy that flowed (reference work, dissipation, and what crossed the interface,
     the total variation of the plant's ``W_in`` between recorded points) plus
     ``floor`` J, or when a spring angle passes 90 degrees (a folded bar chain).
     With ``Kc`` (N/m) the virtual springs' energy is taken at the plant's recorded
-    state (see :func:`harness.checks.virtual_potential`); without it, the
+    state (see :func:`harness.verification.checks.virtual_potential`); without it, the
     controller's ``U_c`` output, which with Jacobi coupling lags by a step.
     """
     state = {"crossed": 0.0}
@@ -241,12 +241,12 @@ def summarize(result, scenario: Scenario, run_time: float, extra: dict | None = 
     s["peak_lumped_moment_Nm"] = {f"M[{i},{j}]": float(np.abs(r[f"controller.M[{i},{j}]"]).max())
                                   for i in (1, 2) for j in range(1, N + 1)}
     s["friction_work_J"] = float(r["plant.W_fric"][-1])
-    from harness import checks as ck
+    from harness.verification import checks as ck
     created = ck.coupling_energy(r)
     s["coupling_energy_J"] = float(created[-1])
     s["max_abs_coupling_energy_J"] = float(np.abs(created).max())
     # the passivity observer of the co-simulated system (the controller's own account, as for a
-    # moving reference): its minimum (J) and the verdict of harness.checks.check_cosim_passivity
+    # moving reference): its minimum (J) and the verdict of harness.verification.checks.check_cosim_passivity
     s["passivity_min_J"] = float(np.min(ck.passivity_observer(r)))
     s["passive"] = bool(ck.check_cosim_passivity(r).passed)
     if extra:

@@ -1,6 +1,6 @@
 """``flexarm verify``: every verification check on the paper's defaults, and the report.
 
-Sections (each check is a function in :mod:`harness.checks` over a result, so
+Sections (each check is a function in :mod:`harness.verification.checks` over a result, so
 users can run it on their own runs):
 
 1. plant FMU energy: conservation in free vibration, the ledger and passivity
@@ -22,9 +22,9 @@ users can run it on their own runs):
 7. the coupling schemes against the monolithic reference, their largest passive and
    accurate steps;
 8. dissipation through the plant FMU against references written without the model
-   (:mod:`harness.dissipation`: Rayleigh damping of one bar and of each mode of a chain,
+   (:mod:`harness.verification.dissipation`: Rayleigh damping of one bar and of each mode of a chain,
    the Stribeck curve, breakaway, presliding), and the same chain in another engine,
-   MuJoCo (:mod:`harness.mujoco_chain`).
+   MuJoCo (:mod:`harness.verification.mujoco_chain`).
 
 The long co-simulations run in two worker processes. Writes ``DIR/summary.json``
 (contract format, plus ``"studies"``), ``DIR/report.html`` (self-contained) and
@@ -46,10 +46,10 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import checks as ck
+from harness.verification import checks as ck
 from harness import verify_jobs as jobs
 from harness.build import build_plant, build_system
-from harness.plant_run import chirp_inputs, piecewise_random_inputs, run_plant
+from harness.verification.plant_run import chirp_inputs, piecewise_random_inputs, run_plant
 
 PAPER_PHI11 = {"straight": 1.2, "loop": 0.8}  # deg, the paper's Section 4 ("about")
 #: Communication steps (s) of the scheme table (straight scenario; the loop at 1e-3 s), and
@@ -270,8 +270,8 @@ def _plant_energy(fmu, S, checks):
 
 
 def _convergence(Ns, checks):
-    from harness.convergence import buckling_study, elastica_study, frequency_study
-    from harness.elastica import PUBLISHED, reference_tables
+    from harness.verification.convergence import buckling_study, elastica_study, frequency_study
+    from harness.verification.elastica import PUBLISHED, reference_tables
 
     table, figs = {}, {}
     studies = {}
@@ -321,7 +321,7 @@ def _convergence(Ns, checks):
 
 def _linear_plant(checks):
     from fmu_src.parameters import ArmParameters
-    from harness.linear import collocated_system, frequency_response, modes
+    from harness.verification.linear import collocated_system, frequency_response, modes
 
     p = ArmParameters(n_links=2, n_segments=4)
     theta0 = [0.4, -0.9]
@@ -380,8 +380,8 @@ def _controller_passivity(checks, quick):
 
 def _through_fmu(fmu, S, checks):
     """One link, 8 bars, hub held (J_hub = 1e9 kg m^2, no friction)."""
-    from harness.convergence import cantilever, clamped_frequencies, equilibrium
-    from harness.elastica import beam_frequencies, elastica_tip
+    from harness.verification.convergence import cantilever, clamped_frequencies, equilibrium
+    from harness.verification.elastica import beam_frequencies, elastica_tip
 
     EI, L, N = 6.6667, 0.5, 8
     held = {"J_hub[1]": 1e9, "k_f[1]": 0.0, "m_payload": 0.0, "J_payload": 0.0}
@@ -443,7 +443,7 @@ def _through_fmu(fmu, S, checks):
 
 
 def _dissipation(fmu_dir, checks):
-    from harness import dissipation as ds
+    from harness.verification import dissipation as ds
 
     one = build_plant(1, 1, "paper", fmu_dir)
     bar = ds.fmu_one_bar_decay(one)
@@ -512,7 +512,7 @@ def _independent_engine(fmu_dir, checks, quick):
     name = ("independent engine: MuJoCo's multibody model of the same chain against the plant FMU "
             "(linear springs, no friction), largest difference relative to the amplitude")
     try:
-        from harness import mujoco_chain as mc
+        from harness.verification import mujoco_chain as mc
         import mujoco  # noqa: F401
     except ImportError:
         checks.append(ck.Check(name, False, float("nan"), 1e-4, "1",

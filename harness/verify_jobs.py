@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from harness import checks as ck
+from harness.verification import checks as ck
 from harness.engine.master import CoSimulationError, cosimulate
 
 #: The pose-holding experiment of the passivity search: the paper's gains holding

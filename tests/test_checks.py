@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from harness import checks as ck
+from harness.verification import checks as ck
 from harness.cli import main
 
 

@@ -200,7 +200,7 @@ def test_controller_fmu_refuses_nan_inputs_and_keeps_working(system_2x4):
 @pytest.mark.parametrize("coupling", ["gauss-seidel", "jacobi"])
 def test_interface_system_is_accurate_and_passive_at_large_steps(system_2x4, fmu_dir, coupling):
     """The virtual springs handed across and integrated by the plant: 1e-3 s steps, ringing at ~2000 rad/s."""
-    from harness import checks as ck
+    from harness.verification import checks as ck
     from harness.build import build_system
 
     ssp = build_system(2, 4, "paper", fmu_dir / "interface", reuse=False, kind="interface")["ssp"]

@@ -6,9 +6,9 @@ tip deflection and rotation and for the first three natural frequencies.
 import numpy as np
 import pytest
 
-from harness.checks import observed_orders
-from harness.convergence import (cantilever, clamped_frequencies, euler_bernoulli_frequencies,
-                                 linear_study)
+from harness.verification.checks import observed_orders
+from harness.verification.convergence import (cantilever, clamped_frequencies, euler_bernoulli_frequencies,
+                                              linear_study)
 
 
 @pytest.mark.parametrize("disc,expected", [("paper", 1.0), ("second-order", 2.0)])
@@ -32,8 +32,8 @@ def test_natural_frequency_order(disc, expected):
 
 @pytest.mark.parametrize("disc, lo", [("paper", 0.9), ("second-order", 1.9)])
 def test_large_deflection_elastica_orders(disc, lo):
-    from harness.checks import observed_orders
-    from harness.convergence import elastica_study
+    from harness.verification.checks import observed_orders
+    from harness.verification.convergence import elastica_study
 
     s = elastica_study(disc, n_segments=(8, 16, 32), alphas=(1.0, 5.0))
     for q in ("deflection", "rotation", "shortening"):
@@ -44,8 +44,8 @@ def test_large_deflection_elastica_orders(disc, lo):
 @pytest.mark.parametrize("disc, lo", [("paper", 0.9), ("second-order", 1.9)])
 def test_buckling_and_tip_inertia_frequency_orders(disc, lo):
     """The tip inertia case is the one that exposed linear slope extrapolation (w = 1/2) as first order."""
-    from harness.checks import observed_orders
-    from harness.convergence import buckling_study, frequency_study
+    from harness.verification.checks import observed_orders
+    from harness.verification.convergence import buckling_study, frequency_study
 
     b = buckling_study(disc, n_segments=(16, 32))
     assert observed_orders(b["n_segments"], b["error"])[-1] >= lo

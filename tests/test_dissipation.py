@@ -1,10 +1,10 @@
-"""The plant FMU's dissipation against closed forms and independent solutions (harness.dissipation,
+"""The plant FMU's dissipation against closed forms and independent solutions (harness.verification.dissipation,
 written without fmu_src): Rayleigh damping of one bar and of every mode of a chain, the Stribeck
 friction of eq. 12 at constant speeds, breakaway under a torque ramp, and the presliding loop."""
 import numpy as np
 import pytest
 
-from harness import dissipation as ds
+from harness.verification import dissipation as ds
 from harness.build import build_plant
 
 

@@ -4,8 +4,8 @@ import pytest
 
 from fmu_src.parameters import ArmParameters
 from fmu_src.plant import PlantInputs, PlantSimulator
-from harness import checks as ck
-from harness.linear import collocated_system, frequency_response, linearize, modes
+from harness.verification import checks as ck
+from harness.verification.linear import collocated_system, frequency_response, linearize, modes
 
 
 @pytest.mark.parametrize("disc", ["paper", "second-order"])

@@ -1,12 +1,12 @@
 """The plant FMU against an independent engine: MuJoCo's multibody dynamics of the same bar chain
-(harness.mujoco_chain, which uses nothing of fmu_src), in the linear-spring regime (|phi| <= 1e-3
+(harness.verification.mujoco_chain, which uses nothing of fmu_src), in the linear-spring regime (|phi| <= 1e-3
 rad), friction off: trajectories agree to 1e-4 of their amplitude over 1 s."""
 import numpy as np
 import pytest
 
 pytest.importorskip("mujoco", reason="the mujoco package (pip install -e '.[test]') is the independent engine")
 
-from harness import mujoco_chain as mc  # noqa: E402
+from harness.verification import mujoco_chain as mc  # noqa: E402
 from harness.build import build_plant  # noqa: E402
 
 TOPOLOGIES = [(1, 4, "paper", 0.005), (2, 4, "paper", 0.005), (2, 8, "paper", 0.005), (1, 4, "second-order", 0.0)]

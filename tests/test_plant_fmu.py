@@ -10,7 +10,7 @@ from fmpy.validation import validate_fmu
 
 from harness.build import build_plant
 from harness.engine.fmu_instance import FMUError, FMUInstance
-from harness.plant_run import piecewise_random_inputs, run_plant
+from harness.verification.plant_run import piecewise_random_inputs, run_plant
 
 LEDGER = ["E_kin", "E_el", "E_fric", "E_grav", "W_in", "W_damp", "W_fric"]
 

@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.convergence import BETA_L
-from harness.elastica import (PUBLISHED, beam_frequencies, elastica_bvp, elastica_tip, euler_buckling_load,
-                              reference_tables)
+from harness.verification.convergence import BETA_L
+from harness.verification.elastica import (PUBLISHED, beam_frequencies, elastica_bvp, elastica_tip, euler_buckling_load,
+                                           reference_tables)
 
 STORED = json.loads((Path(__file__).parents[1] / "reference_data" / "elastica_references.json").read_text())
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import checks as ck
+from harness.verification import checks as ck
 from harness.cli import main
 from harness.engine.master import read_results
 from harness.sweep import METRICS, load_spec, parse_spec, run_key

@@ -141,7 +141,7 @@ def compare_with_fmu(fmu, n_links: int, n_segments: int, discretization: str = "
     """The plant FMU and the MuJoCo chain of the same arm from the same start with the same held
     inputs: the largest difference of each of ``theta``, ``phi`` (and their rates) over the run,
     relative to that signal's largest magnitude (its amplitude)."""
-    from harness.plant_run import run_plant
+    from harness.verification.plant_run import run_plant
 
     n, N = n_links, n_segments
     theta0 = np.zeros(n) if theta0 is None else np.asarray(theta0, float)

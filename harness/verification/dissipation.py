@@ -161,7 +161,7 @@ def fmu_one_bar_decay(fmu_1x1, EI=6.6667, c=0.15, L=0.5, m_link=0.3924, m_payloa
                       amplitude=1e-4, periods=8, per_period=200, tolerance=1e-12) -> dict:
     """Free decay of the one-bar plant FMU (paper discretization) with its hub held, against
     :func:`damped_oscillator`. Returns the closed form, the fit, and their relative differences."""
-    from harness.plant_run import run_plant
+    from harness.verification.plant_run import run_plant
 
     ref = damped_oscillator(one_bar_inertia(L, m_link, m_payload, J_payload), EI / L, c)
     period = 2 * math.pi / ref["omega_d"]
@@ -184,7 +184,7 @@ def fmu_chain_mode_decay(fmu_1xN, N: int, discretization="paper", modes=(0, 1, 2
     """For each mode of the held N-bar link (:func:`chain_modes`), start the plant FMU in it
     (spring angles and rates of ``Re(shape e^{lambda t})`` at t = 0) and fit the decay of the
     spring with the largest share of the mode. Returns one dict per mode: closed form and fit."""
-    from harness.plant_run import run_plant
+    from harness.verification.plant_run import run_plant
 
     M, K, C, D = chain_matrices(N, L, EI, m_link, c, m_payload, J_payload, discretization)
     out = []
@@ -220,7 +220,7 @@ def fmu_steady_friction(fmu_1x1, speeds_over_vs=(0.1, 0.5, 1.0, 2.0, 5.0), tau_S
     """The joint driven at constant speeds (a hub too heavy to slow down), long enough for the
     friction state to settle (``settle_rates`` relaxation times ``tau_L / (k_f v)``): the friction
     torque against :func:`stribeck_limit`. One dict per speed."""
-    from harness.plant_run import run_plant
+    from harness.verification.plant_run import run_plant
 
     out = []
     for r_v in speeds_over_vs:
@@ -243,7 +243,7 @@ def fmu_friction_against_scalar_ode(fmu_1x1, torque_kind="ramp", J=0.1, tau_S=0.
     :func:`rotor_with_friction`. Returns both and the largest differences relative to each
     signal's range; for the ramp, the friction torque's peak (breakaway), its error relative to
     ``tau_S`` and the applied torque then."""
-    from harness.plant_run import run_plant
+    from harness.verification.plant_run import run_plant
 
     if torque_kind == "ramp":
         rate, T = 0.1, 3.0

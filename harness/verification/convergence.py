@@ -4,7 +4,7 @@
   Euler-Bernoulli: tip deflection ``P L^3 / (3 EI)``, rotation ``P L^2 / (2 EI)``,
   first clamped-free frequency.
 * :func:`elastica_study`: large deflection (``P L^2/EI`` up to 10) against the
-  exact elastica (:mod:`harness.elastica`): tip deflection, shortening, rotation.
+  exact elastica (:mod:`harness.verification.elastica`): tip deflection, shortening, rotation.
 * :func:`buckling_study`: the critical axial tip load against Euler's.
 * :func:`frequency_study`: the first three frequencies, with and without a tip
   mass and tip inertia, against Euler-Bernoulli with the same tip body.
@@ -111,7 +111,7 @@ def elastica_study(discretization: str, n_segments=(2, 4, 8, 16, 32, 64, 128), a
     absolute errors over ``L`` (deflection, shortening) and in rad (rotation), arrays of
     shape (len(alphas), len(n_segments)); ``chain`` holds the chain's own values.
     """
-    from harness.elastica import elastica_tip
+    from harness.verification.elastica import elastica_tip
 
     out = {"n_segments": np.array(n_segments), "alphas": np.array(alphas)}
     for key in ("deflection", "rotation", "shortening"):
@@ -145,7 +145,7 @@ def buckling_load(model: ArmModel) -> float:
 
 def buckling_study(discretization: str, n_segments=(2, 4, 8, 16, 32, 64, 128), EI=6.6667, L=0.5) -> dict:
     """Relative error of the chain's buckling load against Euler's ``pi^2 EI / (4 L^2)``."""
-    from harness.elastica import euler_buckling_load
+    from harness.verification.elastica import euler_buckling_load
 
     exact = euler_buckling_load(EI, L)
     loads = np.array([buckling_load(cantilever(N, discretization, EI, L)) for N in n_segments])
@@ -156,9 +156,9 @@ def buckling_study(discretization: str, n_segments=(2, 4, 8, 16, 32, 64, 128), E
 def frequency_study(discretization: str, n_segments=(2, 4, 8, 16, 32, 64, 128), tip_mass=0.0,
                     tip_inertia=0.0, EI=6.6667, L=0.5, m_link=0.3924) -> dict:
     """Relative errors of the first three frequencies of the chain with a tip body, against
-    Euler-Bernoulli with the same body (:func:`harness.elastica.beam_frequencies`).
+    Euler-Bernoulli with the same body (:func:`harness.verification.elastica.beam_frequencies`).
     ``error`` has shape (3, len(n_segments))."""
-    from harness.elastica import beam_frequencies
+    from harness.verification.elastica import beam_frequencies
 
     exact = beam_frequencies(EI, L, m_link, tip_mass, tip_inertia, 3)
     err = np.zeros((3, len(n_segments)))

@@ -158,7 +158,7 @@ def reference_tables(alphas=(0.5, 1.0, 2.0, 5.0, 10.0)) -> dict:
     }
     return {
         "provenance": {
-            "computed_by": "harness.elastica.reference_tables (flexarm)",
+            "computed_by": "harness.verification.elastica.reference_tables (flexarm)",
             "method": {
                 "elastica": "elliptic integrals (scipy.special.ellipk/ellipkinc/ellipe/ellipeinc), modulus by "
                             "brentq; checked against scipy.integrate.solve_bvp on theta'' = -alpha cos theta "
