@@ -6,7 +6,7 @@ Both start at rest on the trajectory's first point (rigid inverse kinematics,
 undeformed links), with every plant parameter at the paper's Section 4 value.
 
 :func:`run_scenario` builds (or reuses) the FMUs, writes the scenario's SSP,
-co-simulates it with :func:`harness.master.cosimulate` and writes
+co-simulates it with :func:`harness.engine.master.cosimulate` and writes
 ``results.csv``, ``summary.json`` and the figures. :func:`reference_run` is the
 same closed loop integrated as one ODE (:mod:`fmu_src.closed_loop`), recorded
 under the same column names, so the two compare column by column.
@@ -170,14 +170,14 @@ def energy_monitor(threshold: float = 0.2, floor: float = 0.01, Kc=None):
     """A :func:`cosimulate` monitor that stops a run whose coupling creates energy.
 
     The system ledger ``(E + U_c) - (E + U_c)(0) - (W_ref - W_damp - W_fric - W_cdamp)``
-    is the energy the coupling created (:func:`harness.checks.coupling_energy`). A
+    is the energy the coupling created (:func:`harness.verification.checks.coupling_energy`). A
     stable run keeps it a small fraction of the energy that flowed; an unstable one
     grows exponentially. The run is stopped when it exceeds ``threshold`` times the
     energy that flowed (reference work, dissipation, and what crossed the interface,
     the total variation of the plant's ``W_in`` between recorded points) plus
     ``floor`` J, or when a spring angle passes 90 degrees (a folded bar chain).
     With ``Kc`` (N/m) the virtual springs' energy is taken at the plant's recorded
-    state (see :func:`harness.checks.virtual_potential`); without it, the
+    state (see :func:`harness.verification.checks.virtual_potential`); without it, the
     controller's ``U_c`` output, which with Jacobi coupling lags by a step.
     """
     state = {"crossed": 0.0}
@@ -241,12 +241,12 @@ def summarize(result, scenario: Scenario, run_time: float, extra: dict | None = 
     s["peak_lumped_moment_Nm"] = {f"M[{i},{j}]": float(np.abs(r[f"controller.M[{i},{j}]"]).max())
                                   for i in (1, 2) for j in range(1, N + 1)}
     s["friction_work_J"] = float(r["plant.W_fric"][-1])
-    from harness import checks as ck
+    from harness.verification import checks as ck
     created = ck.coupling_energy(r)
     s["coupling_energy_J"] = float(created[-1])
     s["max_abs_coupling_energy_J"] = float(np.abs(created).max())
     # the passivity observer of the co-simulated system (the controller's own account, as for a
-    # moving reference): its minimum (J) and the verdict of harness.checks.check_cosim_passivity
+    # moving reference): its minimum (J) and the verdict of harness.verification.checks.check_cosim_passivity
     s["passivity_min_J"] = float(np.min(ck.passivity_observer(r)))
     s["passive"] = bool(ck.check_cosim_passivity(r).passed)
     if extra:
@@ -260,7 +260,7 @@ class PreparedSystems:
     For each topology and coupling kind (``torque``, ``interface``), the first :meth:`get`
     builds both FMUs and the system with the FMUs' default parameters into ``folder`` and
     extracts it there; later runs pass their parameters as start values
-    (:func:`harness.master.cosimulate` ``parameters``) and instantiate the extracted FMUs again.
+    (:func:`harness.engine.master.cosimulate` ``parameters``) and instantiate the extracted FMUs again.
     The values set are the same, in the same order, as through a system built with them, so
     the results are the same. ``folder`` must belong to this process alone.
     """
@@ -275,7 +275,7 @@ class PreparedSystems:
         """``(system, work_dir, paths)``: the read system, the folder its FMUs are extracted
         into, and the built files (:func:`harness.build.build_system`)."""
         from harness.build import build_system, topology_tag
-        from harness.ssp import read_ssp
+        from harness.engine.ssp import read_ssp
 
         key = (topology_tag(2, n_segments, discretization), kind)
         if key not in self._systems:
@@ -301,12 +301,12 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
     :func:`output_interval_for` the step. ``systems`` (engine ``"fmpy"``): take the FMUs and
     the system from this :class:`PreparedSystems` instead of building them into ``build_dir``
     (many runs in one process). ``overrides`` go to :func:`make_scenario`.
-    Returns the summary. Raises :class:`harness.master.CoSimulationError` (with the
+    Returns the summary. Raises :class:`harness.engine.master.CoSimulationError` (with the
     results kept on disk) when the run fails, goes unstable or is interrupted;
     ``summary.json`` then records the failure.
     """
     from harness.build import build_system, topology_tag
-    from harness.master import CoSimulationError, CoSimulationInterrupted, cosimulate
+    from harness.engine.master import CoSimulationError, CoSimulationInterrupted, cosimulate
 
     sc = make_scenario(name, **overrides)
     if output_interval is None:
@@ -340,7 +340,7 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
                       "tag": topology_tag(2, sc.n_segments, sc.discretization)})
         try:
             if engine == "libcosim":
-                from harness.libcosim_engine import cosimulate_libcosim
+                from harness.engine.libcosim_engine import cosimulate_libcosim
                 result = cosimulate_libcosim(paths["ssp"], sc.stop_time, step, output_interval=output_interval,
                                              csv_path=csv_path, progress=progress, monitor=energy_monitor(Kc=sc.Kc))
             else:

@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import checks as ck
+from harness.verification import checks as ck
 from harness.cli import main
-from harness.master import read_results
+from harness.engine.master import read_results
 from harness.sweep import METRICS, load_spec, parse_spec, run_key
 
 ROOT = Path(__file__).resolve().parent.parent
