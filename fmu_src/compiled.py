@@ -429,24 +429,23 @@ def _rhs(t, y, out, md, u, ws):
         s[m] = math.sin(z[n + m])
     dbeta = dz[n:]
     _joint_angles(md, y, gam, dgam)
-    # the trigonometry once per bar (it is most of the cost): the bars' far-end offsets, and
-    # sin(phi_ij) = sin(beta_ij - beta_i,j-1) from the bars' cos and sin
+    # the bars' far-end offsets from their absolute angles; the springs' sin(phi_ij) from phi_ij
+    # itself: from the bars' cos and sin (sin(beta_ij - beta_i,j-1)) it would carry an absolute
+    # round-off of about 1e-16, which the stiff springs of a finely divided chain (b about 1e3
+    # N m on light bars at 64 per link) amplify into noise of 1e-6 rad/s^2 in the accelerations,
+    # enough to stall an implicit method's Newton iteration at tolerances of 1e-9 and below
     P_in = 0.0
     P_damp = 0.0
     for i in range(n):
         h = i * (N + 1)
         dvec[h, 0] = 0.0
         dvec[h, 1] = 0.0
-        cp = math.cos(z[i])
-        sp = math.sin(z[i])
         for j in range(N):
             k = h + 1 + j
             r = i * N + j
             dvec[k, 0] = bar_length[r] * c[r]
             dvec[k, 1] = bar_length[r] * s[r]
-            sin_phi = s[r] * cp - c[r] * sp
-            cp = c[r]
-            sp = s[r]
+            sin_phi = math.sin(gam[k])
             dphi = dgam[k]
             cd = spring_c[r] * dphi
             Q[k] = Mflat[r] - spring_b[r] * sin_phi - cd

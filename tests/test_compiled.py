@@ -316,3 +316,34 @@ def test_implicit_methods_match_dop853_on_three_links_with_gravity(method):
     sol = solve_ivp(lambda t, y: ref.rhs(t, y, u), (0.0, 0.1), ref.y, method="DOP853", rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(sim.y, sol.y[:, -1], atol=2e-7)
     assert abs(sim.ledger_residual()) < 1e-7 * (abs(sim.energy_ledger()["W_in"]) + sim.energy_ledger()["W_damp"])
+
+
+def test_compiled_rhs_is_smooth_at_the_tolerance_scale_on_a_finely_divided_chain():
+    """The accelerations of a 64-bar chain, its hubs turning, along a direction of the size of
+    a 1e-9 tolerance: what a quadratic does not explain is round-off, and it must stay far below
+    what an implicit method's Newton iteration resolves (its steps are scaled by 1e-11 + 1e-9 |y|).
+    Spring angles taken from the bars' absolute angles (sin(beta_j - beta_j-1)) put a median of
+    7e-6 rad/s^2 of noise here (1.3e-7 from the angles themselves); in a closed loop that noise
+    stalled BDF5 and RADAU5 at 1e-9 (tens of thousands of steps, or a step size underflow, in a
+    1e-3 s step that scipy's BDF took in 27)."""
+    p = ArmParameters(n_links=2, n_segments=64, discretization="second-order")
+    sim = PlantSimulator(p, method="BDF5", compiled=True)
+    nq, ny = sim.model.n_q, sim.y.size
+    rng = np.random.default_rng(64)
+    y = np.zeros(ny)
+    y[:nq] = rng.normal(0.0, 1e-4, nq)  # spring angles of 1e-4 rad
+    y[0], y[p.n_segments + 1] = 1.9, 2.6  # hub angles far from 0: absolute bar angles of radians
+    y[nq:2 * nq] = rng.normal(0.0, 0.05, nq)
+    y[nq], y[nq + p.n_segments + 1] = 1.93, -2.89
+    u = compiled.input_data(PlantInputs.zeros(2, p.n_segments), 2)
+    d = rng.normal(size=ny) * (1e-11 + 1e-9 * np.abs(y))
+    s = np.linspace(-1.0, 1.0, 41)
+    out = np.empty(ny)
+    G = []
+    for sk in s:
+        assert compiled.rhs(0.0, y + sk * d, out, sim._md, u)
+        G.append(out[nq:2 * nq].copy())
+    G = np.array(G)
+    fit = np.polynomial.polynomial.polyfit(s, G, 2)
+    noise = np.abs(G - np.polynomial.polynomial.polyval(s, fit).T).max(axis=0)
+    assert np.median(noise) < 1e-6, np.median(noise)
