@@ -151,10 +151,10 @@ def test_resampled_anchors_create_no_energy(method):
     residual, led = _interface_ledger(sim)
     assert led["W_if_ref"] != 0.0 and led["W_if_damp"] > 0.0
     scale = abs(led["W_if_ref"]) + led["W_if_damp"]
-    # The one-step methods close the books far below their tolerance (DOPRI5 and RADAU5: about
-    # 4e-3 of it here); BDF5's history spans the input changes at every step, and its ledger
-    # closes to about 500 times its tolerance (measured 5.5e-8 at 1e-10, 5.1e-6 at 1e-8).
-    assert abs(residual) < (2e-7 if method == "BDF5" else 1e-8) * scale
+    # The one-step methods close the books to their tolerance (measured at 1e-10: DOPRI5 2.2e-10,
+    # RADAU5 1.7e-13 of the throughput); BDF5's history spans the input changes at every step,
+    # and its ledger closes to about 80 times its tolerance (8.1e-9 at 1e-10, 3.3e-7 at 1e-8).
+    assert abs(residual) < (2e-8 if method == "BDF5" else 1e-9) * scale
     jumped, _ = _interface_ledger(_swing(method, h, 20, 1e-10, interface=True, continued=False))
     assert abs(jumped) > 1e3 * max(abs(residual), 1e-14 * scale)
     # the path is continuous: a new sample continued from it starts where it ends
