@@ -48,11 +48,13 @@ METHODS = ("auto", "DOPRI5", "RADAU5", "BDF5", "LSODA", "Radau", "BDF", "DOP853"
 #: The methods that exist only compiled (numba).
 COMPILED_ONLY = ("RADAU5", "BDF5")
 #: ``auto`` takes DOPRI5 while its stability limit, about ``3.3 / |lambda|_max``, is at least
-#: this long (s), BDF5 otherwise. Measured (plant alone, 2 links, tolerance 1e-8, free
-#: vibration, sliding or not): DOPRI5 is 1.5 times faster than BDF5 at 4 segments per link
-#: (|lambda|_max = 650 1/s), they break even at 8 (1.1e4 1/s), BDF5 is 7 times faster at 16
-#: (9.7e4 1/s).
-AUTO_EXPLICIT_STEP = 3e-4
+#: this long (s), BDF5 otherwise. Measured (2 links, tolerance 1e-8): plant alone in free
+#: vibration, sliding or not, DOPRI5 is 1.5 times faster than BDF5 at 4 segments per link
+#: (|lambda|_max = 650 1/s, limit 5e-3 s), they break even at 8 (1.1e4 1/s, 3e-4 s), BDF5 is
+#: 7 times faster at 16 (9.7e4 1/s); in the straight scenario's closed loop (interface springs,
+#: 1e-2 s steps) DOPRI5 and BDF5 break even at 4 (limit 2.4e-3 s) and BDF5 is 2.4 times faster
+#: at 8 (3e-4 s).
+AUTO_EXPLICIT_STEP = 5e-4
 #: Above this many coordinates ``auto`` takes BDF5 without computing eigenvalues: such a
 #: chain is always stiff (about 200 bars in all).
 AUTO_DENSE_LIMIT = 200

@@ -41,14 +41,14 @@ def test_highest_rate_is_the_largest_eigenvalue_of_the_right_hand_sides_jacobian
 @needs_numba
 def test_auto_is_explicit_for_few_segments_and_bdf5_for_many():
     methods = {}
-    for N in (4, 16):
+    for N in (4, 8, 16):
         sim = PlantSimulator(ArmParameters(n_links=2, n_segments=N, discretization="second-order"))
         assert sim.method is None and sim.requested_method == "auto"
         sim.advance(1e-3)
         methods[N] = sim.method
         sim.reset()
         assert sim.method is None  # chosen again at the next first step
-    assert methods == {4: "DOPRI5", 16: "BDF5"}
+    assert methods == {4: "DOPRI5", 8: "BDF5", 16: "BDF5"}
     # The rule: an explicit step limit of 3.3 / |lambda|_max against AUTO_EXPLICIT_STEP.
     p4 = PlantSimulator(ArmParameters(n_links=2, n_segments=4)).model
     assert 3.3 / highest_rate(p4, np.zeros(p4.n_q)) > AUTO_EXPLICIT_STEP
