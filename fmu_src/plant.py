@@ -272,12 +272,28 @@ def highest_rate(model: ArmModel, q, tip_K=None, tip_C=None) -> float:
             K = K + (0.0 if tip_K is None else float(tip_K[i])) * JJ
             C = C + (0.0 if tip_C is None else float(tip_C[i])) * JJ
     nq = model.n_q
-    Minv = np.linalg.inv(M)
-    A = np.zeros((2 * nq, 2 * nq))
-    A[:nq, nq:] = np.eye(nq)
-    A[nq:, :nq] = -Minv @ K
-    A[nq:, nq:] = -Minv @ C
-    return float(np.abs(np.linalg.eigvals(A)).max())
+    with _one_blas_thread():
+        Minv = np.linalg.inv(M)
+        A = np.zeros((2 * nq, 2 * nq))
+        A[:nq, nq:] = np.eye(nq)
+        A[nq:, :nq] = -Minv @ K
+        A[nq:, nq:] = -Minv @ C
+        return float(np.abs(np.linalg.eigvals(A)).max())
+
+
+def _one_blas_thread():
+    """A context in which BLAS/LAPACK run on one thread (threadpoolctl, when installed).
+
+    These matrices are small (at most 2 x 200 rows), and a multi-threaded LAPACK whose
+    second thread waits for a core the host keeps busy is up to a hundred times slower
+    (measured: the 64-bar eigenvalue problem in 13 ms on one thread, 1.7 s on two with the
+    other core loaded)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # an environment without it: BLAS's own threading
+        import contextlib
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
 
 
 def choose_method(model: ArmModel, q, compiled: bool, tip_K=None, tip_C=None) -> str:

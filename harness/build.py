@@ -36,7 +36,8 @@ FMU_SRC = Path(fmu_src.__file__).resolve().parent
 #: The Python packages the FMUs import (written into resources/requirements.txt). numba
 #: compiles the plant's integrators (fmu_src.compiled); without it the plant falls back
 #: to the numpy DOPRI5 (the same results, tens of times slower) and refuses RADAU5.
-REQUIREMENTS = ("numpy>=1.24", "scipy>=1.10", "numba>=0.60")
+#: threadpoolctl keeps the plant's one eigenvalue problem on one BLAS thread (optional).
+REQUIREMENTS = ("numpy>=1.24", "scipy>=1.10", "numba>=0.60", "threadpoolctl>=3.1")
 
 _SLAVE_TEMPLATE = '''\
 """{model}, {n_links} link(s) x {n_segments} segment(s), {discretization} discretization, FMI {fmi}.

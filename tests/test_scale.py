@@ -123,3 +123,20 @@ def test_a_fresh_fmus_first_step_in_a_new_process_is_fast(fmu_dir, integrator):
     assert res.returncode == 0, res.stderr
     r = json.loads(res.stdout.strip().splitlines()[-1])
     assert r["first_step_s"] < 2.0, r
+
+
+def test_the_auto_choice_runs_its_eigenvalue_problem_on_one_blas_thread(monkeypatch):
+    """A multi-threaded LAPACK whose second thread waits for a core the host keeps busy took
+    1.7 s for the 64-bar problem (13 ms on one thread): the plant asks for one."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    seen = []
+    eigvals = np.linalg.eigvals
+
+    def spy(a):
+        seen.append({d["num_threads"] for d in threadpoolctl.threadpool_info() if d["user_api"] == "blas"})
+        return eigvals(a)
+
+    monkeypatch.setattr(np.linalg, "eigvals", spy)
+    p = ArmParameters(n_links=2, n_segments=8)
+    assert highest_rate(PlantSimulator(p).model, np.zeros(2 * 9)) > 0
+    assert seen and seen[0] == {1}, seen
