@@ -24,14 +24,16 @@ def tip_difference(result, reference) -> float:
 
 def scheme_errors(result, reference, grid_step: float = DEFAULT_OUTPUT_INTERVAL) -> dict:
     """How a co-simulation ``result`` compares with the monolithic ``reference`` (recorded every
-    ``grid_step`` s): ``{"phi11_error"`` (relative error of max |phi_11|), ``"tip_distance_m"``,
+    ``grid_step`` s): ``{"phi11_error"`` (relative error of max |phi_11| over the result's output
+    times, the reference taken at the same times: at a coarse output a peak missed between two
+    samples is the sampling's, not the coupling's), ``"tip_distance_m"``,
     ``"coupling_energy_over_crossed"`` (final coupling energy over the interface throughput),
     ``"crossed_J"``, ``"passivity"`` (the :func:`harness.verification.checks.check_cosim_passivity` verdict)``}``.
     """
     from .verification import checks as ck
 
     grid = np.clip(np.round(result["time"] / grid_step).astype(int), 0, reference.size - 1)
-    phi_ref = float(np.max(np.abs(reference["plant.phi[1,1]"])))
+    phi_ref = float(np.max(np.abs(reference["plant.phi[1,1]"][grid])))
     crossed = ck.interface_throughput(result)
     created = abs(float(ck.coupling_energy(result)[-1]))
     return {"phi11_error": float(np.max(np.abs(result["plant.phi[1,1]"]))) / phi_ref - 1,

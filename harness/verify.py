@@ -63,7 +63,7 @@ KC = 4e5  # N/m, the paper's virtual stiffness: energies of the virtual springs 
 #: distance to the monolithic reference (m), a small multiple of the measured one (quick runs are
 #: 0.3 s long, full runs the whole scenario).
 EXPECTED_PASSIVE_STEP = {"gauss-seidel": 2e-5, "jacobi": 5e-6}
-EXPECTED_ACCURATE_STEP = {"interface-gauss-seidel": 2e-2, "interface-jacobi": 2e-2}
+EXPECTED_ACCURATE_STEP = {"interface-gauss-seidel": 5e-2, "interface-jacobi": 2e-2}
 TIP_LIMIT = {True: {"straight": 3e-7, "loop": 2e-9}, False: {"straight": 1.5e-5, "loop": 2.5e-8}}
 
 

@@ -276,3 +276,17 @@ def test_interface_system_at_1e_2_s_matches_the_continuous_law_on_16_bars(tmp_pa
     dphi = np.abs(r["plant.phi[1,1]"] - phi_ref).max() / np.abs(phi_ref).max()
     dtip = max(np.abs(r[f"plant.{xy}_tip[{i}]"] - ref[f"plant.{xy}_tip[{i}]"]).max() for xy in "xy" for i in (1, 2))
     assert dphi < 1e-2 and dtip < 1e-4, (dphi, dtip)
+
+
+def test_scheme_errors_measure_the_run_not_its_output_grid():
+    """A run exact at its (coarse) output times has no error: the largest |phi_11| it shows is
+    compared with the reference's at the same times, not with a peak between two samples."""
+    from harness.coupling_study import scheme_errors
+
+    sc = make_scenario("straight", stop_time=1.4)
+    ref = reference_run(sc, stop_time=1.4, output_interval=1e-3, rtol=1e-7, atol=1e-9)
+    coarse = ref[::50]  # every 0.05 s
+    peak_between = float(np.max(np.abs(coarse["plant.phi[1,1]"])) / np.max(np.abs(ref["plant.phi[1,1]"])) - 1)
+    assert peak_between < -1e-3  # the grid misses the peak by more than 0.1 %
+    e = scheme_errors(coarse, ref, grid_step=1e-3)
+    assert e["phi11_error"] == 0.0 and e["tip_distance_m"] == 0.0, e
