@@ -229,8 +229,8 @@ def compile_kernels() -> bool:
 
 def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -> Path:
     """Build ``<script_name>.fmu`` into ``out_dir`` from the slave ``script``: pythonfmu (FMI 2.0,
-    then the FMI guard as its binary) or pythonfmu3 (FMI 3.0, its own binary: the guard is FMI 2.0
-    only)."""
+    then the FMI guard as its binary) or pythonfmu3 (FMI 3.0, then pythonfmu3's export library as
+    :mod:`harness.fmi3_binary` rebuilds it: the guard is FMI 2.0 only)."""
     compile_kernels()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -255,6 +255,10 @@ def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -
     _check_binaries(dest, builder)
     if fmi_version == 2:
         install_guard(dest)
+    else:
+        from harness.fmi3_binary import install_fmi3_binary
+
+        install_fmi3_binary(dest)  # pythonfmu3's binary, rebuilt to pass startTime on and answer fmi3Error
     return dest
 
 

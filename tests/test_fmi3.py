@@ -75,6 +75,79 @@ def test_closed_loop_same_trajectory_in_both_versions(systems, tmp_path):
     assert np.max(np.abs(a["controller.tau[1]"])) > 0
 
 
+def test_a_plant_started_at_half_a_second_runs_as_in_fmi2(systems, tmp_path):
+    """startTime = 0.5 s through fmpy's simulate_fmu: the FMI 3.0 plant starts there and follows the
+    FMI 2.0 plant's trajectory to 1e-12; its time reads 0.5 s as soon as fmi3EnterInitializationMode
+    has said so, and a first step from another time is refused in both versions."""
+    from fmpy import read_model_description, simulate_fmu
+
+    from harness.fmu_instance import element_names
+
+    paths, _ = systems
+    start = {"theta0[1]": 0.2, "dtheta0[2]": -0.5, "phi0[1,1]": 0.01, "tau[1]": 0.3, "M[2,3]": 0.01, "F_tip_y": 0.1}
+    start3 = {"theta0": [0.2, 0.0], "dtheta0": [0.0, -0.5], "phi0": [0.01] + [0.0] * 7, "tau": [0.3, 0.0],
+              "M": [0.0] * 6 + [0.01, 0.0], "F_tip_y": 0.1}
+    run = {v: simulate_fmu(str(paths[v]["plant"]), start_time=0.5, stop_time=0.52, output_interval=1e-3,
+                           start_values={**(start if v == 2 else start3), "integrator": "DOPRI5"})
+           for v in (2, 3)}
+    r2, r3 = run[2], run[3]
+    cols3 = {el: r3[v.name].reshape(len(r3), -1)[:, flat]
+             for v in read_model_description(str(paths[3]["plant"])).modelVariables if v.causality == "output"
+             for el, flat in element_names(v)}
+    assert sorted(cols3) == sorted(n for n in r2.dtype.names if n != "time") and len(r2) == len(r3) == 21
+    np.testing.assert_allclose(r3["time"], r2["time"], rtol=0, atol=1e-12)
+    assert r2["time"][0] == 0.5
+    worst = max(float(np.max(np.abs(r2[n] - cols3[n]))) for n in cols3)
+    assert worst <= 1e-12, worst
+    assert abs(r2["W_in"][-1]) > 1e-6 and np.ptp(r2["phi[1,1]"]) > 1e-4  # inputs did work, the arm moved
+    for v in (2, 3):
+        with _instance(systems, v, tmp_path) as fmu:
+            fmu.enter_initialization({"theta0[1]": 0.2}, start_time=0.5)
+            if v == 3:
+                assert fmu.get(["time"])[0] == 0.5
+            fmu.exit_initialization()
+            if v == 3:
+                assert fmu.get(["time"])[0] == 0.5
+            fmu.time = 0.0
+            with pytest.raises(FMUError):
+                fmu.do_step(1e-3)
+
+
+def test_a_wrong_number_of_values_is_fmi3_error_and_sets_nothing(systems, tmp_path):
+    """fmi3SetFloat64 of the 2 x 4 arrays with nValues other than 8 answers fmi3Error and leaves the
+    values as they were (an input, ``M``, and an output, ``phi``, which cannot be set at all); so does
+    fmi3GetFloat64 asked for 9 values of ``phi``. The instance goes on."""
+    from fmpy.fmi1 import FMICallException
+
+    with _instance(systems, 3, tmp_path) as fmu:
+        fmu.initialize({"phi0[1,1]": 0.01})
+        s, vr = fmu.slave, fmu.vr
+        M = [0.01 * k for k in range(8)]
+        s.setFloat64([vr["M"]], M)  # the right number: fmi3OK
+        phi = s.getFloat64([vr["phi"]], nValues=8)
+        calls = {
+            "M, 7 values": lambda: s.setFloat64([vr["M"]], [1.0] * 7),
+            "M, 9 values": lambda: s.setFloat64([vr["M"]], [1.0] * 9),
+            "M and tau, 9 values": lambda: s.setFloat64([vr["M"], vr["tau"]], [1.0] * 9),
+            "phi, 7 values": lambda: s.setFloat64([vr["phi"]], [1.0] * 7),
+            "phi, 9 values": lambda: s.setFloat64([vr["phi"]], [1.0] * 9),
+            "phi, 8 values": lambda: s.setFloat64([vr["phi"]], [1.0] * 8),
+            "get phi, 9 values": lambda: s.getFloat64([vr["phi"]], nValues=9),
+        }
+        status = {}
+        for case, call in calls.items():
+            try:
+                call()
+                status[case] = "ok"
+            except FMICallException as exc:
+                status[case] = exc.status
+        assert status == {case: 3 for case in calls}  # 3 = fmi3Error
+        assert s.getFloat64([vr["M"]], nValues=8) == M and s.getFloat64([vr["phi"]], nValues=8) == phi
+        assert any("7 values for 8" in m for m in fmu.log) and any("phi is an output" in m for m in fmu.log)
+        fmu.do_step(1e-3)
+        assert fmu.get(["M[1,2]"])[0] == 0.01
+
+
 def test_fmu_state_round_trips_bit_for_bit(systems, tmp_path):
     with _instance(systems, 3, tmp_path) as fmu:
         outputs = fmu.real_outputs()
@@ -103,15 +176,18 @@ def test_fmu_state_round_trips_bit_for_bit(systems, tmp_path):
 
 def test_bad_input_is_refused_and_the_host_goes_on(systems, tmp_path):
     with _instance(systems, 3, tmp_path) as fmu:
-        fmu.initialize()
-        fmu.set({"tau[1]": float("nan")})
-        with pytest.raises(FMUError) as err:
-            fmu.do_step(1e-3)
-        assert err.value.status == "discard" and any("tau" in m for m in err.value.log)
-        fmu.set({"tau[1]": 0.0})
+        fmu.initialize({"phi0[1,1]": 0.05, "max_steps": 200})
+        with pytest.raises(FMUError) as err:  # as fmi2SetReal through the FMI guard: fmi3Error, nothing set
+            fmu.set({"tau[1]": float("nan")})
+        assert err.value.status == "error" and any("tau: nan is not finite" in m for m in err.value.log)
+        assert fmu.get(["tau[1]"])[0] == 0.0
+        with pytest.raises(FMUError) as err:  # a step the plant cannot take: fmi3Discard, the state kept
+            fmu.do_step(10.0)
+        assert err.value.status == "discard" and any("max_steps" in m for m in err.value.log)
         fmu.do_step(1e-3)  # the instance still works
-        fmu.set({"L[1]": 2.0})  # a fixed parameter after initialization: refused, logged
-        assert fmu.new_errors and "fixed parameter" in fmu.new_errors[-1]
+        with pytest.raises(FMUError) as err:  # a fixed parameter after initialization: fmi3Error, nothing set
+            fmu.set({"L[1]": 2.0})
+        assert err.value.status == "error" and any("fixed parameter" in m for m in err.value.log)
         assert fmu.get(["L[1]"])[0] == 0.5
     with _instance(systems, 3, tmp_path, "controller") as fmu, pytest.raises(FMUError, match="refused"):
         fmu.initialize({"L": [-1.0, 0.5]})

@@ -171,6 +171,18 @@ def _none(self, *args):
     return None
 
 
+def _reported(method):
+    """A callback whose return value says whether it logged an error, in the adapter's terms:
+    ``self._report(self._error_mark())`` (FMI 2.0: None, as pythonfmu ignores it; FMI 3.0: False
+    after an error, which flexarm's build of pythonfmu3's binary answers with fmi3Error)."""
+    @functools.wraps(method)
+    def call(self, *args):
+        mark = self._error_mark()
+        method(self, *args)
+        return self._report(mark)
+    return call
+
+
 def _values(kind):
     return lambda self, vrs, *rest: [kind] * len(vrs)
 
@@ -201,7 +213,8 @@ class ModelSlave:
       ``[(value reference, flat indices into the array)]``;
     * ``_register_attribute(name, kind, description)``: register the fixed Integer (``kind``
       int) or String parameter stored in attribute ``name``;
-    * ``_super_get_real`` / ``_super_set_real``: the tool's own per-variable get and set of Reals.
+    * ``_super_get_real`` / ``_super_set_real``: the tool's own per-variable get and set of Reals;
+    * ``_error_mark()`` and ``_report(mark)``: what a phase callback returns (:func:`_reported`).
     """
 
     author = "flexarm"
@@ -235,6 +248,7 @@ class ModelSlave:
         self._fixed: set = set()  # names of the fixed parameters (arrays and attributes)
         self.phase = "instantiated"
         self.start_time = 0.0
+        self._start_time_given = False  # by setup_experiment (an FMI 3.0 binary may not call it)
         self._awaiting_first_step = False
 
     # ---------------------------------------------------------- declaration
@@ -285,9 +299,9 @@ class ModelSlave:
         self._plans.clear()
 
     def _plan(self, vrs):
-        """``(buffer indices, output groups or None, first fixed parameter or None)`` of a list
-        of value references, or None if one of them is not a declared Real (pythonfmu's own
-        loop handles that)."""
+        """``(buffer indices, output groups or None, first fixed parameter or None, first output
+        or None)`` of a list of value references, or None if one of them is not a declared Real
+        (pythonfmu's own loop handles that)."""
         key = tuple(vrs)
         plan = self._plans.get(key)
         if plan is None:
@@ -300,7 +314,8 @@ class ModelSlave:
             outputs = [self._slots[vr][0] for vr in key if self._slots[vr][2]]
             groups = frozenset(self.output_group.get(name) for name in outputs) if outputs else None
             fixed = next((self.vars[vr].name for vr in key if self._slots[vr][0] in self._fixed), None)
-            plan = self._plans[key] = (idx, groups, fixed)
+            output = next((self.vars[vr].name for vr in key if self._slots[vr][2]), None)
+            plan = self._plans[key] = (idx, groups, fixed, output)
         return plan
 
     def _get_reals(self, vrs):
@@ -308,7 +323,7 @@ class ModelSlave:
         plan = self._plan(vrs)
         if plan is None:
             return self._super_get_real(vrs)
-        idx, groups, _ = plan
+        idx, groups = plan[:2]
         if groups is not None:
             self._bring_outputs_up_to_date(groups)
         return self._buffer[idx].tolist()
@@ -318,6 +333,8 @@ class ModelSlave:
         plan = self._plan(vrs)
         if plan is None:
             return self._super_set_real(vrs, values)
+        if plan[3] is not None:  # (the FMI 2.0 guard refuses this before it reaches Python)
+            return self.log(f"{plan[3]} is an output: it cannot be set (nothing was set)", Status.error)
         if plan[2] is not None and not self._initializing:
             return self._refuse_fixed(plan[2])
         try:
@@ -331,7 +348,7 @@ class ModelSlave:
             self._dirty = True
 
     def _refuse_fixed(self, name: str) -> None:
-        self.log(f"{name} is a fixed parameter: it can be set only before fmi2ExitInitializationMode "
+        self.log(f"{name} is a fixed parameter: it can be set only until initialization mode ends "
                  "(nothing was set)", Status.error)
 
     def _attribute_setter(self, name, kind):
@@ -420,18 +437,22 @@ class ModelSlave:
         self.failed_message = message
         self.log(message, Status.error)
 
+    @_reported
     @_never_raises(_none)
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
         if not math.isfinite(start_time):
             raise ValueError(f"startTime = {start_time!r} is not finite")
         self.start_time = float(start_time)
+        self._start_time_given = True
         if self._initializing:
             self._dirty = True
 
+    @_reported
     @_never_raises(_none)
     def enter_initialization_mode(self):
         self.phase = "initialization"
 
+    @_reported
     @_never_raises(_none)
     def exit_initialization_mode(self):
         self._dirty = False
@@ -461,7 +482,8 @@ class ModelSlave:
         t, h = current_time, step_size
         if self._awaiting_first_step:
             self._awaiting_first_step = False
-            if getattr(self, "START_TIME_FROM_FIRST_STEP", False) and math.isfinite(t) and t != self.start_time:
+            if (getattr(self, "START_TIME_FROM_FIRST_STEP", False) and not self._start_time_given
+                    and math.isfinite(t) and t != self.start_time):
                 # the adapter's tool did not tell the start time: the model starts where the first step does
                 self.start_time = float(t)
                 try:
@@ -506,6 +528,7 @@ class ModelSlave:
             "model": self.model_state(),
         }
 
+    @_reported
     @_never_raises(_none)
     def _set_fmu_state(self, state):
         """Restore a state of :meth:`_get_fmu_state`, after checking all of it: a state of

@@ -42,6 +42,12 @@ class Fmi2Adapter(Fmi2Slave):
                                    description=description, getter=lambda: getattr(self, name),
                                    setter=self._attribute_setter(name, kind)))
 
+    def _error_mark(self):
+        return None
+
+    def _report(self, mark):
+        return None  # pythonfmu 0.7.0 ignores what these callbacks return; the FMI guard reads the log
+
     _super_get_real = Fmi2Slave.get_real
     _super_set_real = Fmi2Slave.set_real
     get_real = _never_raises(_values(math.nan))(functools.wraps(Fmi2Slave.get_real)(

@@ -8,9 +8,15 @@ to pythonfmu3 (0.3.4). What differs from FMI 2.0:
   ``L`` with dimension ``n_links``; scalars stay scalars;
 * Integer parameters are ``Int32``; the independent variable ``time`` is declared
   (fmpy requires it);
-* pythonfmu3 0.3.4 does not pass ``startTime`` of ``fmi3EnterInitializationMode``
-  to Python: the first ``fmi3DoStep`` after initialization says where the run
-  starts, and a start other than the assumed one re-initializes the model there.
+* the FMU's binary is pythonfmu3's export library as :mod:`harness.fmi3_binary` builds it:
+  ``fmi3EnterInitializationMode`` passes ``startTime`` on (``setup_experiment``), and a
+  callback that logged an error answers fmi3Error (a setter, ``setup_experiment``,
+  entering and exiting initialization mode and ``fmi3SetFMUState`` return False, a getter
+  None); a setter also refuses a number of values other than its variables hold;
+* with pythonfmu3's own binary (0.3.4: built where no C++ compiler was found) errors are
+  only logged and ``startTime`` does not reach Python: then the first ``fmi3DoStep`` after
+  initialization says where the run starts, and a start other than the assumed one
+  re-initializes the model there.
 """
 from __future__ import annotations
 
@@ -23,6 +29,29 @@ from pythonfmu3.variables import Dimension
 
 from fmu_src.slaves._fmi import UNITS, Status, _never_raises, _none, _values
 
+
+def _reports(method):
+    """A setter that returns False when it logged an error (flexarm's binary answers fmi3Error)."""
+    @functools.wraps(method)
+    def call(self, *args):
+        mark = self._errors_logged
+        method(self, *args)
+        return self._errors_logged == mark
+    return call
+
+
+def _reports_values(method):
+    """A getter that returns None instead of its values when it logged an error, where the binary
+    answers that with fmi3Error (pythonfmu3's own would read past the end)."""
+    @functools.wraps(method)
+    def call(self, *args):
+        mark = self._errors_logged
+        values = method(self, *args)
+        if self._errors_logged != mark and getattr(self, "binary_reports_errors", False):
+            return None
+        return values
+    return call
+
 _CAUSALITY = {"parameter": Fmi3Causality.parameter, "input": Fmi3Causality.input,
               "output": Fmi3Causality.output}
 _VARIABILITY = {"parameter": Fmi3Variability.fixed, "input": Fmi3Variability.continuous,
@@ -32,8 +61,12 @@ _VARIABILITY = {"parameter": Fmi3Variability.fixed, "input": Fmi3Variability.con
 class Fmi3Adapter(Fmi3Slave):
     """pythonfmu3 binding of a :class:`~fmu_src.slaves._fmi.ModelSlave` (listed after it in the bases)."""
 
-    #: pythonfmu3 0.3.4 does not pass fmi3EnterInitializationMode's startTime on: the first step says it
+    #: Where fmi3EnterInitializationMode's startTime does not reach Python (pythonfmu3's own binary,
+    #: which never calls setup_experiment): the first step says it
     START_TIME_FROM_FIRST_STEP = True
+    #: Set on the instance by flexarm's build of the binary (harness.fmi3_binary)
+    binary_reports_errors = False
+    _errors_logged = 0
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -44,8 +77,29 @@ class Fmi3Adapter(Fmi3Slave):
         self.register_variable(Float64("time", causality=Fmi3Causality.independent,
                                        variability=Fmi3Variability.continuous,
                                        description="simulation time", unit="s",
-                                       getter=lambda: self.model_time(), setter=self._refuse_time))
+                                       getter=self._time, setter=self._refuse_time))
         self.register_units([Unit("s", s=1)])
+
+    def log(self, msg, status=Status.ok, category=None, debug=False):
+        if int(status) >= Status.error:
+            self._errors_logged += 1
+        super().log(msg, status, category, debug)
+
+    def _error_mark(self):
+        return self._errors_logged
+
+    def _report(self, mark):
+        return self._errors_logged == mark
+
+    def _check_count(self, vrs, values, sized=True):
+        """Refuse (ValueError) a number of values other than the variables ``vrs`` hold."""
+        expected = sum(int(self.vars[vr].size(self.vars)) for vr in vrs) if sized else len(vrs)
+        if len(values) != expected:
+            raise ValueError(f"{len(values)} values for {expected} (nothing was set)")
+
+    def _time(self):
+        # until initialization ends the model is set up again from what was set: its start time
+        return self.start_time if self._initializing else self.model_time()
 
     def _refuse_time(self, value):
         self.log("time is the independent variable: it cannot be set (nothing was set)", Status.error)
@@ -72,17 +126,48 @@ class Fmi3Adapter(Fmi3Slave):
                                    setter=self._attribute_setter(name, kind)))
 
     _super_get_real = Fmi3Slave.get_float64
-    _super_set_real = Fmi3Slave.set_float64
-    get_float64 = _never_raises(_values(math.nan))(functools.wraps(Fmi3Slave.get_float64)(
-        lambda self, vrs: self._get_reals(vrs)))
-    set_float64 = _never_raises(_none)(functools.wraps(Fmi3Slave.set_float64)(
-        lambda self, vrs, values: self._set_reals(vrs, values)))
-    get_int32 = _never_raises(_values(0))(Fmi3Slave.get_int32)
-    get_boolean = _never_raises(_values(False))(Fmi3Slave.get_boolean)
-    get_string = _never_raises(_values(""))(Fmi3Slave.get_string)
-    set_int32 = _never_raises(_none)(Fmi3Slave.set_int32)
-    set_boolean = _never_raises(_none)(Fmi3Slave.set_boolean)
-    set_string = _never_raises(_none)(Fmi3Slave.set_string)
+
+    def _super_set_real(self, vrs, values):
+        self._check_count(vrs, values)
+        return Fmi3Slave.set_float64(self, vrs, values)
+
+    def _finite_reals(self, vrs):
+        values = self._get_reals(vrs)
+        if not all(map(math.isfinite, values)):
+            self.log(f"getFloat64: a value of {self._names(vrs)} is not finite: {values[:8]}", Status.error)
+        return values
+
+    def _set_finite_reals(self, vrs, values):
+        # as the FMI 2.0 guard: a value that is not finite is refused by the setter, nothing is set
+        if not all(map(math.isfinite, values)):
+            bad = next(v for v in values if not math.isfinite(v))
+            return self.log(f"setFloat64: {self._names(vrs)}: {bad!r} is not finite (nothing was set)", Status.error)
+        return self._set_reals(vrs, values)
+
+    def _names(self, vrs):
+        return ", ".join(self.vars[vr].name if vr in self.vars else f"valueReference {vr}" for vr in vrs[:4]) + \
+            (", ..." if len(vrs) > 4 else "")
+
+    get_float64 = _reports_values(_never_raises(_values(math.nan))(functools.wraps(Fmi3Slave.get_float64)(
+        lambda self, vrs: self._finite_reals(vrs))))
+    set_float64 = _reports(_never_raises(_none)(functools.wraps(Fmi3Slave.set_float64)(
+        lambda self, vrs, values: self._set_finite_reals(vrs, values))))
+    get_int32 = _reports_values(_never_raises(_values(0))(Fmi3Slave.get_int32))
+    get_int64 = _reports_values(_never_raises(_values(0))(Fmi3Slave.get_int64))
+    get_uint64 = _reports_values(_never_raises(_values(0))(Fmi3Slave.get_uint64))
+    get_boolean = _reports_values(_never_raises(_values(False))(Fmi3Slave.get_boolean))
+    get_string = _reports_values(_never_raises(_values(""))(Fmi3Slave.get_string))
+    set_int32 = _reports(_never_raises(_none)(functools.wraps(Fmi3Slave.set_int32)(
+        lambda self, vrs, values: (self._check_count(vrs, values), Fmi3Slave.set_int32(self, vrs, values)))))
+    set_int64 = _reports(_never_raises(_none)(functools.wraps(Fmi3Slave.set_int64)(
+        lambda self, vrs, values: (self._check_count(vrs, values), Fmi3Slave.set_int64(self, vrs, values)))))
+    set_uint64 = _reports(_never_raises(_none)(functools.wraps(Fmi3Slave.set_uint64)(
+        lambda self, vrs, values: (self._check_count(vrs, values), Fmi3Slave.set_uint64(self, vrs, values)))))
+    set_boolean = _reports(_never_raises(_none)(functools.wraps(Fmi3Slave.set_boolean)(
+        lambda self, vrs, values: (self._check_count(vrs, values), Fmi3Slave.set_boolean(self, vrs, values)))))
+    set_string = _reports(_never_raises(_none)(functools.wraps(Fmi3Slave.set_string)(
+        lambda self, vrs, values: (self._check_count(vrs, values, sized=False),
+                                   Fmi3Slave.set_string(self, vrs, values)))))
 
     def to_xml(self, model_options=None):
         root = super().to_xml(model_options or {})

@@ -1,0 +1,200 @@
+"""The Linux binary of the FMI 3.0 twins: pythonfmu3's export library with the statuses FMI 3.0 needs.
+
+pythonfmu3 (0.3.4) ships its C++ export library prebuilt. Its ``fmi3EnterInitializationMode``
+drops ``startTime``, and its setters answer fmi3OK whatever the slave did: a slave can only log
+a refusal, or raise, which is fmi3Fatal and frees the Python instance. :func:`fmi3_library`
+rebuilds that library from the sources pythonfmu3 installs (``pythonfmu3/pythonfmu-export``),
+with these changes (:data:`EDITS`), and :func:`install_fmi3_binary` makes it an FMU's binary:
+
+* ``fmi3EnterInitializationMode`` calls the slave's ``setup_experiment(startTime)`` first;
+* ``setup_experiment``, ``enter_initialization_mode``, ``exit_initialization_mode``, the setters
+  (``fmi3SetFloat64``, ...) and ``fmi3SetFMUState``: a Python method that returns ``False``
+  makes the call answer fmi3Error (the slave logged why, and changed nothing);
+* the getters answer fmi3Error when the slave returns ``None`` or a number of values other
+  than ``nValues`` (pythonfmu3 reads past the end of the list);
+* ``fmi3SetString`` passes its ``nValues`` strings (pythonfmu3 makes a list of ``nvr`` items and
+  leaves the rest empty when they differ);
+* every slave instance gets the attribute ``binary_reports_errors = True``, so the slave knows
+  that a ``None`` from a getter is an fmi3Error here (with pythonfmu3's own binary it would not be).
+
+The library is compiled with a C++ compiler (``FLEXARM_CXX``, else ``c++``, ``g++`` or ``clang++``
+on the PATH, else ``zig c++`` from the ``ziglang`` package) once per source, compiler and Python,
+and cached beside the FMI 2.0 guard (:func:`harness.native.cache_dir`). Without a compiler, or
+for sources these edits do not fit (another pythonfmu3), the FMU keeps pythonfmu3's own binary
+and the build says so (:class:`Fmi3BinaryWarning`).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import warnings
+import zipfile
+from pathlib import Path
+
+#: The FMI 3.0 platform folder of this machine (None: pythonfmu3's binary is kept).
+FMI3_PLATFORM = {("Linux", "x86_64"): "x86_64-linux", ("Linux", "aarch64"): "aarch64-linux"}.get(
+    (platform.system(), platform.machine()))
+
+_REFUSE = ('        if ({obj} == Py_False) {{\n'
+           '            Py_DECREF({obj});\n'
+           '            clearLogBuffer();\n'
+           '            PyGILState_Release(gilState);\n'
+           '            throw std::runtime_error("{what} refused (the message before says why)");\n'
+           '        }}\n')
+_WRONG_COUNT = ('        if (refs == Py_None || !PyList_Check(refs) || PyList_Size(refs) != static_cast<Py_ssize_t>(nValues)) {{\n'
+                '            Py_DECREF(refs);\n'
+                '            clearLogBuffer();\n'
+                '            PyGILState_Release(gilState);\n'
+                '            throw std::runtime_error("{what}: no values read (the variables do not hold nValues values, '
+                'or the message before says why)");\n'
+                '        }}\n')
+_CALL_SITE = r'(handle_py_exception\("\[{name}\] PyObject_CallMethod", gilState\);\n\s*\}}\n)'
+
+#: ``(file, pattern, replacement, expected number of matches)``: regular expressions on the sources.
+EDITS = [
+    ("cppfmu/fmi_functions.cpp",
+     r"fmi3Status fmi3EnterInitializationMode\(fmi3Instance c, fmi3Boolean, fmi3Float64, fmi3Float64, "
+     r"fmi3Boolean, fmi3Float64\)\n\{\n(\s*const auto component = reinterpret_cast<Component\*>\(c\);\n\s*try \{\n)"
+     r"(\s*)(component->slave->EnterInitializationMode\(\);)",
+     r"fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean toleranceDefined, fmi3Float64 tolerance, "
+     r"fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime)\n{\n\1"
+     r"\2component->slave->SetupExperiment(toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime);\n\2\3", 1),
+    ("pythonfmu/PySlaveInstance.cpp",
+     r'(    pMessages_ = PyObject_CallMethod\(pInstance_, "_get_log_queue", nullptr\);\n)',
+     r'\1    if (PyObject_SetAttrString(pInstance_, "binary_reports_errors", Py_True) != 0) {\n'
+     r'        PyErr_Clear();\n    }\n', 1),
+    ("pythonfmu/PySlaveInstance.cpp", r"(PyObject\* vrs = PyList_New\(nvr\);\n\s*)PyObject\* refs = PyList_New\(nvr\);",
+     r"\1PyObject* refs = PyList_New(nValues);", 1),
+]
+for _name in ("setupExperiment", "enterInitializationMode", "exitInitializationMode", "setFloat64", "setInt32",
+              "setInt64", "setUInt64", "setBoolean", "setString", "_set_fmu_state"):
+    EDITS.append(("pythonfmu/PySlaveInstance.cpp", _CALL_SITE.format(name=_name),
+                  lambda m, n=_name: m.group(1) + _REFUSE.format(obj="f", what=n), 1))
+for _name in ("getFloat64", "getInt32", "getInt64", "getUInt64", "getBoolean", "getString"):
+    EDITS.append(("pythonfmu/PySlaveInstance.cpp", _CALL_SITE.format(name=_name),
+                  lambda m, n=_name: m.group(1) + _WRONG_COUNT.format(what=n), 1))
+SOURCES = ("cppfmu/cppfmu_cs.cpp", "cppfmu/fmi_functions.cpp", "pythonfmu/PySlaveInstance.cpp")
+
+
+class Fmi3BinaryWarning(UserWarning):
+    """An FMI 3.0 FMU was built with pythonfmu3's own binary (see the module's description)."""
+
+
+def export_sources() -> Path:
+    """The ``src`` folder of the installed pythonfmu3's export library."""
+    import pythonfmu3
+
+    return Path(pythonfmu3.__file__).resolve().parent / "pythonfmu-export" / "src"
+
+
+def patched_sources(src: Path | None = None) -> dict:
+    """``{relative path: text}`` of the export library's files with :data:`EDITS` applied.
+
+    Raises ``RuntimeError`` if an edit does not match as often as expected (other sources)."""
+    src = Path(src or export_sources())
+    texts = {}
+    for path in sorted(src.rglob("*")):
+        if path.is_file() and path.suffix in (".cpp", ".hpp", ".h"):
+            texts[path.relative_to(src).as_posix()] = path.read_text()
+    for name, pattern, repl, count in EDITS:
+        text, n = re.subn(pattern, repl, texts[name])
+        if n != count:
+            raise RuntimeError(f"pythonfmu3's {name} is not the one flexarm knows ({pattern[:60]!r}... matched {n} "
+                               f"times, not {count})")
+        texts[name] = text
+    return texts
+
+
+def cxx_compiler() -> list[str]:
+    """The C++ compiler command; ``harness.native.CompilerNotFound`` if there is none."""
+    from harness.native import CompilerNotFound, _zig_target
+
+    cxx = os.environ.get("FLEXARM_CXX")
+    if cxx:
+        return shlex.split(cxx)
+    for name in ("c++", "g++", "clang++"):
+        path = shutil.which(name)
+        if path:
+            return [path]
+    try:
+        import ziglang  # noqa: F401 - the package's presence is what matters
+
+        target = _zig_target()
+        if target is not None:
+            return [sys.executable, "-m", "ziglang", "c++", "-target", target]
+    except ImportError:
+        pass
+    raise CompilerNotFound("no C++ compiler: put c++ on the PATH, install the ziglang package, or set FLEXARM_CXX")
+
+
+def fmi3_library() -> Path:
+    """pythonfmu3's export library with :data:`EDITS`, compiled on first use and then cached.
+
+    Raises ``harness.native.CompilerNotFound`` (no C++ compiler) or ``RuntimeError`` (another
+    platform, sources the edits do not fit, or the compiler failed)."""
+    from harness.native import cache_dir
+
+    if FMI3_PLATFORM is None:
+        raise RuntimeError(f"flexarm's FMI 3.0 binary is built for Linux only, not {platform.system()} "
+                           f"{platform.machine()}")
+    texts = patched_sources()
+    cxx = cxx_compiler()
+    include = sysconfig.get_paths()["include"]
+    digest = hashlib.sha256()
+    for name in sorted(texts):
+        digest.update(name.encode() + b"\0" + texts[name].encode())
+    digest.update(" ".join(cxx[-3:] if "ziglang" in cxx else cxx).encode() + include.encode())
+    out = cache_dir() / f"pythonfmu3-export-{digest.hexdigest()[:16]}.so"
+    if out.is_file():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
+        for name, text in texts.items():
+            (Path(tmp) / name).parent.mkdir(parents=True, exist_ok=True)
+            (Path(tmp) / name).write_text(text)
+        cmd = cxx + ["-std=c++17", "-O2", "-fPIC", "-shared", "-w", "-DPy_LIMITED_API", f"-I{tmp}", f"-I{include}"] + \
+            [str(Path(tmp) / s) for s in SOURCES] + ["-o", str(Path(tmp) / out.name), "-lpthread"]
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        if res.returncode != 0:
+            raise RuntimeError(f"compiling pythonfmu3's export library failed ({' '.join(cmd)}):\n{res.stderr[-4000:]}")
+        os.replace(Path(tmp) / out.name, out)  # atomic: parallel builds see a whole file or none
+    return out
+
+
+def install_fmi3_binary(fmu: Path) -> bool:
+    """Make :func:`fmi3_library` the binary of the pythonfmu3 FMU ``fmu`` (rewritten in place).
+
+    Returns False, with a :class:`Fmi3BinaryWarning`, when it cannot be built: the FMU then keeps
+    pythonfmu3's binary."""
+    from harness.native import CompilerNotFound
+
+    try:
+        library = fmi3_library()
+    except (CompilerNotFound, RuntimeError) as exc:
+        warnings.warn(f"{fmu.name}: built with pythonfmu3's own binary ({exc}): fmi3EnterInitializationMode "
+                      "ignores startTime, and a refused value is only logged (the call answers fmi3OK)",
+                      Fmi3BinaryWarning, stacklevel=3)
+        return False
+    from fmpy import read_model_description
+
+    ident = read_model_description(str(fmu), validate=False).coSimulation.modelIdentifier
+    binary = f"binaries/{FMI3_PLATFORM}/{ident}.so"
+    tmp = fmu.with_name(fmu.name + ".tmp")
+    with zipfile.ZipFile(fmu) as src:
+        if binary not in src.namelist():
+            return False
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                if info.filename != binary:
+                    dst.writestr(info, src.read(info))
+            dst.write(library, binary)
+    os.replace(tmp, fmu)
+    return True
