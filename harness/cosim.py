@@ -17,6 +17,7 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
+from .fmu_instance import element_names
 from .master import CoSimulationError, CoSimulationInterrupted, cosimulate
 from .package import private_folder
 from .ssp import read_ssp
@@ -59,7 +60,8 @@ def parse_settings(items, components: dict) -> dict:
     items : iterable of str
         The settings; ``ELEMENT`` is a component of the system (the longest one that matches,
         since names may hold dots), ``NAME`` one of its variables with causality parameter or
-        input, ``VALUE`` of that variable's type (``true``/``false`` for a Boolean).
+        input (an element of an FMI 3.0 array by its FMI 2.0 name, ``Kc[1]``), ``VALUE`` of that
+        variable's type (``true``/``false`` for a Boolean).
     components : dict
         Component name -> its ``.fmu`` (as :attr:`harness.ssp.SystemDescription.components`).
 
@@ -71,7 +73,8 @@ def parse_settings(items, components: dict) -> dict:
     ------
     SettingError
         One line naming the setting: no ``=``, an unknown element or variable, a variable that
-        cannot be set (an output, a constant), a value that is not of the variable's type.
+        cannot be set (an output, a constant), a whole FMI 3.0 array, a value that is not of the
+        variable's type.
     """
     out: dict = {}
     variables: dict = {}
@@ -86,11 +89,17 @@ def parse_settings(items, components: dict) -> dict:
                                f"(elements: {', '.join(components)})")
         if element not in variables:
             md = read_model_description(str(components[element]))
-            variables[element] = {v.name: v for v in md.modelVariables}
+            # FMI 3.0 array elements by their FMI 2.0 names (phi[1,2]), as in the system and the results
+            variables[element] = {el: v for v in md.modelVariables for el, _ in element_names(v)}
+            variables[element].update({v.name: v for v in md.modelVariables})
         vname = name[len(element) + 1:]
         var = variables[element].get(vname)
         if var is None:
             raise SettingError(f"--set {item}: element {element!r} has no variable {vname!r}")
+        elements = element_names(var)
+        if vname == var.name and len(elements) > 1:
+            raise SettingError(f"--set {item}: {element}.{vname} is an array of {len(elements)} values: "
+                               f"set its elements ({elements[0][0]}, ...)")
         if var.causality not in SETTABLE or var.variability == "constant":
             raise SettingError(f"--set {item}: {element}.{vname} is {var.variability} {var.causality}, "
                                "not a parameter or input that can be set")

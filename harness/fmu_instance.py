@@ -304,6 +304,10 @@ class FMUInstance:
                     val = val.decode() if isinstance(val, bytes) else str(val)
                 self._call(call, lambda fn=fn, vr=v.valueReference, val=val: fn([vr], [val]))
             if reals:
+                for name, val in reals.items():
+                    size = 1 if self._element[name][1] is not None else self._element[name][2]
+                    if np.size(val) != size:
+                        raise ValueError(f"{self.name}: {name} takes {size} value(s), not {np.size(val)}")
                 flat = np.concatenate([np.ravel(np.asarray(x, float)) for x in reals.values()])
                 n_log = len(self.log)
                 self.real_writer(list(reals))(flat)

@@ -192,6 +192,53 @@ def test_our_system_runs_the_same_as_flexarm_simulate(tmp_path):
     assert abs(b["plant.phi[1,1]"]).max() > 0  # the arm moved
 
 
+@pytest.fixture(scope="module")
+def straight_twins(tmp_path_factory):
+    """The straight scenario's system written with the FMI 2.0 FMUs and with their FMI 3.0 twins,
+    each from t = 0 and from t = 0.5 s (the SSP's default experiment): ``{(version, start): .ssp}``."""
+    pytest.importorskip("pythonfmu3")
+    from harness.build import build_system, write_system
+    from harness.scenarios import make_scenario
+    from harness.ssp import read_ssp
+
+    d = tmp_path_factory.mktemp("twins")
+    p = make_scenario("straight").fmu_parameters()
+    out = {}
+    for v in (2, 3):
+        paths = build_system(2, 4, "paper", d, fmi_version=v)
+        out[v, 0.0] = write_system(paths["plant"], paths["controller"], 2, 4, d / f"straight{v}.ssp",
+                                   p["plant"], p["controller"], stop_time=2.0)
+        system = read_ssp(out[v, 0.0], d / f"read{v}")
+        system.start_time = 0.5
+        out[v, 0.5] = write_ssp(system, d / f"straight{v}_from_0.5.ssp")
+    return out
+
+
+@pytest.mark.parametrize("start, coupling", [(0.0, "gauss-seidel"), (0.5, "jacobi")])
+def test_an_fmi3_system_runs_as_its_fmi2_twin(straight_twins, tmp_path, start, coupling):
+    """``flexarm cosim`` on the straight scenario's system of FMI 3.0 FMUs: the same columns and the
+    same numbers (to 1e-12) as the system of FMI 2.0 FMUs, with ``--set`` of array elements by their
+    FMI 2.0 names, and from a start time other than 0 (which the controller's outputs depend on)."""
+    res = {}
+    for v in (2, 3):
+        out = tmp_path / f"fmi{v}"
+        r = flexarm("cosim", straight_twins[v, start], "--stop-time", start + 0.004, "--step", "5e-5",
+                    "--coupling", coupling, "--set", "controller.Kc[2]=3e5", "--set", "plant.theta0[2]=1.2",
+                    "--set", "plant.integrator=DOPRI5", "--output-interval", "1e-3", "--quiet", "--out", out)
+        assert r.returncode == 0, r.stderr
+        res[v] = read_results(out / "results.csv")
+        s = json.loads((out / "summary.json").read_text())
+        assert s["components"]["plant"]["fmi_version"] == f"{v}.0" and s["start_time"] == start
+        assert s["settings"] == {"controller": {"Kc[2]": 3e5}, "plant": {"theta0[2]": 1.2, "integrator": "DOPRI5"}}
+    a, b = res[2], res[3]
+    assert a.dtype.names == b.dtype.names and a.size == b.size == 5 and "plant.phi[2,4]" in a.dtype.names
+    np.testing.assert_allclose(b["time"], start + 1e-3 * np.arange(5), rtol=0, atol=1e-12)
+    worst = max(float(np.abs(a[c] - b[c]).max()) for c in a.dtype.names)
+    assert worst <= 1e-12, worst
+    assert abs(b["plant.phi[1,1]"]).max() > 0 and abs(b["controller.tau[2]"]).max() > 0  # the loop did something
+    assert b["plant.theta[2]"][0] == 1.2 and b["controller.t_des"][0] == start
+
+
 def test_the_foreign_system_validates_against_the_ssp_schemas(foreign_ssp):
     from fmpy.ssp.ssd import read_ssd
 
