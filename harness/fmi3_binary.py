@@ -13,7 +13,15 @@ with these changes (:data:`EDITS`), and :func:`install_fmi3_binary` makes it an 
 * the getters answer fmi3Error when the slave returns ``None`` or a number of values other
   than ``nValues`` (pythonfmu3 reads past the end of the list);
 * ``fmi3SetString`` passes its ``nValues`` strings (pythonfmu3 makes a list of ``nvr`` items and
-  leaves the rest empty when they differ);
+  leaves the rest empty when they differ), and answers fmi3Error for a NULL string or one that is
+  not UTF-8 (pythonfmu3 hands Python a list with an empty item, which ends the host process);
+* the functions pythonfmu3 does not implement (``fmi3GetFloat32``, ``fmi3GetClock``, ...) answer
+  fmi3Error, and ``fmi3InstantiateScheduledExecution`` NULL (pythonfmu3 throws a C++ exception out
+  of them, which ends the host process);
+* an instantiation that fails (a resource folder without the slave, a slave module that does not
+  import) answers NULL: pythonfmu3 keeps the interpreter's lock when it gives up there (the next
+  Python call of a Python host waits for ever) or goes on with the module it could not import, and
+  may release a reference it never took;
 * every slave instance gets the attribute ``binary_reports_errors = True``, so the slave knows
   that a ``None`` from a getter is an fmi3Error here (with pythonfmu3's own binary it would not be).
 
@@ -67,6 +75,27 @@ EDITS = [
      r"fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean toleranceDefined, fmi3Float64 tolerance, "
      r"fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime)\n{\n\1"
      r"\2component->slave->SetupExperiment(toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime);\n\2\3", 1),
+    ("cppfmu/fmi_functions.cpp", r'#define NOT_IMPLEMENTED throw std::logic_error\([^\n]*\)\n',
+     '#define NOT_IMPLEMENTED return fmi3Error\n', 1),
+    ("cppfmu/fmi_functions.cpp", r'(\{\n)\s*throw std::logic_error\("Unsupported FMU instance type requested[^\n]*\n',
+     r'\1    return nullptr;  // only co-simulation is supported\n', 1),
+    ("pythonfmu/PySlaveInstance.cpp", r'( *)PyList_SetItem\(refs, i, Py_BuildValue\("s", values\[i\]\)\);\n',
+     lambda m: m.group(1).join(["", "PyObject* s = values[i] == nullptr ? nullptr\n",
+                                "    : PyUnicode_DecodeUTF8(values[i], static_cast<Py_ssize_t>(std::strlen(values[i])), \"strict\");\n",
+                                "if (s == nullptr) {\n",
+                                "    PyErr_Clear();\n",
+                                "    Py_DECREF(vrs);\n",
+                                "    Py_DECREF(refs);\n",
+                                "    PyGILState_Release(gilState);\n",
+                                "    throw std::runtime_error(\"setString: a value is NULL or not UTF-8 (nothing was set)\");\n",
+                                "}\n",
+                                "PyList_SetItem(refs, i, s);\n"]), 1),
+    ("pythonfmu/PySlaveInstance.cpp", r"#include <fstream>\n", "#include <cstring>\n#include <fstream>\n", 1),
+    ("pythonfmu/PySlaveInstance.hpp", r"PyObject\* pClass_;", "PyObject* pClass_{};", 1),
+    ("pythonfmu/PySlaveInstance.cpp", r' *PyErr_Print\(\);\n( *handle_py_exception\("\[ctor\] PyImport_ImportModule")',
+     r"\1", 1),
+    ("pythonfmu/PySlaveInstance.cpp", r'(cleanPyObject\(\);\n)(\s*)(throw cppfmu::FatalError\("Unable to find class)',
+     r"\1\2PyGILState_Release(gilState);\n\2\3", 1),
     ("pythonfmu/PySlaveInstance.cpp",
      r'(    pMessages_ = PyObject_CallMethod\(pInstance_, "_get_log_queue", nullptr\);\n)',
      r'\1    if (PyObject_SetAttrString(pInstance_, "binary_reports_errors", Py_True) != 0) {\n'
