@@ -1,11 +1,16 @@
 """Fuzz both FMUs with random FMI call sequences, each in its own process, and print the counts.
 
     python benchmarks/fuzz_fmi.py [--sequences 2000] [--first-seed 0] [--ops 60] [--workers 2]
+                                  [--fmi-version 3 [--misuse]]
 
 Half the sequences go to the plant (FlexibleArm_2x4), half to the controller
 (EnergyController_2x4); a FlexibleArm_1x3 supplies FMU states of another FMU. Outcomes: ok, crash,
 hang (no answer within --timeout s), nan (a non-finite Real with fmi2OK), poisoned (the host's
 environment or signal handlers changed). Exit code 1 if any sequence was not ok.
+
+``--fmi-version 3`` fuzzes the FMI 3.0 twins instead (harness.fmi3_fuzz); ``--misuse`` adds the
+calls only a guard in front of their binary could survive (freed and garbage handles, FMU states
+freed twice, model-exchange functions), which FMI 3.0 has not got.
 """
 import argparse
 import sys
@@ -16,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from harness.build import build_controller, build_plant  # noqa: E402
-from harness.fmi_fuzz import campaign, extracted  # noqa: E402
+from harness import fmi3_fuzz, fmi_fuzz  # noqa: E402
 
 
 def main():
@@ -26,12 +31,18 @@ def main():
     ap.add_argument("--ops", type=int, default=60, help="calls per sequence (default 60)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--timeout", type=float, default=120.0)
+    ap.add_argument("--fmi-version", type=int, choices=(2, 3), default=2)
+    ap.add_argument("--misuse", action="store_true", help="FMI 3.0: also calls with freed or garbage handles")
     args = ap.parse_args()
+    v = args.fmi_version
+    fuzz = fmi3_fuzz if v == 3 else fmi_fuzz
+    extracted = fuzz.extracted
     with tempfile.TemporaryDirectory(prefix="flexarm_fuzz_") as tmp:
         tmp = Path(tmp)
-        other = extracted(build_plant(1, 3, "paper", tmp), tmp / "other")
-        targets = {"plant": (extracted(build_plant(2, 4, "paper", tmp), tmp / "plant"), other),
-                   "controller": (extracted(build_controller(2, 4, "paper", tmp), tmp / "controller"), other)}
+        other = extracted(build_plant(1, 3, "paper", tmp, fmi_version=v), tmp / "other")
+        targets = {"plant": (extracted(build_plant(2, 4, "paper", tmp, fmi_version=v), tmp / "plant"), other),
+                   "controller": (extracted(build_controller(2, 4, "paper", tmp, fmi_version=v), tmp / "controller"),
+                                  other)}
         per = args.sequences // 2
         seeds = range(args.first_seed, args.first_seed + per)
         t0 = time.perf_counter()
@@ -41,9 +52,12 @@ def main():
                 print(f"\r  {done}/{total} sequences, {time.perf_counter() - t0:.0f} s", end="", file=sys.stderr,
                       flush=True)
 
-        r = campaign(targets, seeds, workers=args.workers, n_ops=args.ops, timeout=args.timeout, progress=progress)
+        extra = {"misuse": args.misuse} if v == 3 else {}
+        r = fuzz.campaign(targets, seeds, workers=args.workers, n_ops=args.ops, timeout=args.timeout,
+                          progress=progress, **extra)
     print(file=sys.stderr)
-    print(f"seeds {seeds.start}..{seeds.stop - 1} on each FMU, {args.ops} calls per sequence, "
+    print(f"FMI {v}.0{' with misuse' if args.misuse else ''}: seeds {seeds.start}..{seeds.stop - 1} on each FMU, "
+          f"{args.ops} calls per sequence, "
           f"{r['calls']} calls, {r['seconds']:.0f} s")
     for name, counts in r["counts"].items():
         print(f"{name:>10}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
