@@ -515,6 +515,10 @@ class PlantSimulator:
             self.y, self.t, self._first_step = y_new, self.t + h, dt
             return
         first = self._first_step if self._first_step is not None and self._first_step < h else None
+        if first is None and not np.all(np.isfinite(self.rhs(self.t, self.y, u))):
+            # scipy's solvers then choose a step size of NaN, and RK45 or DOP853 retry it for ever
+            raise IntegrationError(f"integration from t = {self.t:.9g} s over h = {h:g} s failed: the state "
+                                   "derivatives are not finite at its start (inputs too large?)")
         # scipy's solver stepped by hand (as solve_ivp does), so that the steps can be counted
         message, t_prev, solver, leak, n_taken = None, None, None, None, 0
         try:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -146,6 +148,37 @@ def test_a_wrong_number_of_values_is_fmi3_error_and_sets_nothing(systems, tmp_pa
         assert any("7 values for 8" in m for m in fmu.log) and any("phi is an output" in m for m in fmu.log)
         fmu.do_step(1e-3)
         assert fmu.get(["M[1,2]"])[0] == 0.01
+
+
+def test_a_step_whose_derivatives_are_not_finite_is_refused_at_once(systems, tmp_path):
+    """A finite but huge input (M[1,1] = -1e308, found by the FMI 3.0 fuzzer) makes the state
+    derivatives NaN; scipy's RK45 and DOP853 then chose a step of NaN and retried it for ever
+    (both versions hung in one doStep). Now the step is discarded at once and the state kept.
+    In a child process, so that a hang fails the test instead of stopping the suite."""
+    paths, _ = systems
+    script = textwrap.dedent(f"""
+        import time
+        import fmu_src.slaves._fmi2, fmu_src.slaves._fmi3  # (the FMUs share the first fmu_src imported)
+        from harness.fmu_instance import FMUError, FMUInstance
+        for v, path in ((2, {str(paths[2]["plant"])!r}), (3, {str(paths[3]["plant"])!r})):
+            for method in ("RK45", "DOP853"):
+                with FMUInstance(path, name=f"p{{v}}") as fmu:
+                    fmu.initialize({{"theta0[2]": -0.07, "integrator": method}})
+                    fmu.set({{"M[1,1]": -1e308}})
+                    t0 = time.perf_counter()
+                    try:
+                        fmu.do_step(1e-3)
+                        print(v, method, "ok")
+                    except FMUError as exc:
+                        print(v, method, exc.status, round(time.perf_counter() - t0, 3),
+                              any("not finite at its start" in m for m in exc.log), fmu.get(["theta[2]"])[0])
+    """)
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                         cwd=str(Path(__file__).resolve().parents[1]))
+    assert run.returncode == 0, run.stderr[-2000:]
+    lines = [ln.split() for ln in run.stdout.splitlines()]
+    assert [ln[:3] for ln in lines] == [[v, m, "discard"] for v in ("2", "3") for m in ("RK45", "DOP853")], lines
+    assert all(float(ln[3]) < 1.0 and ln[4] == "True" and float(ln[5]) == -0.07 for ln in lines), lines
 
 
 def test_fmu_state_round_trips_bit_for_bit(systems, tmp_path):
