@@ -133,6 +133,9 @@ def patched_sources(src: Path | None = None) -> dict:
     for path in sorted(src.rglob("*")):
         if path.is_file() and path.suffix in (".cpp", ".hpp", ".h"):
             texts[path.relative_to(src).as_posix()] = path.read_text()
+    missing = sorted({name for name, *_ in EDITS} - set(texts) | set(SOURCES) - set(texts))
+    if missing:
+        raise RuntimeError(f"pythonfmu3's export library sources are not installed in {src} ({', '.join(missing)})")
     for name, pattern, repl, count in EDITS:
         text, n = re.subn(pattern, repl, texts[name])
         if n != count:

@@ -181,6 +181,32 @@ def test_a_step_whose_derivatives_are_not_finite_is_refused_at_once(systems, tmp
     assert all(float(ln[3]) < 1.0 and ln[4] == "True" and float(ln[5]) == -0.07 for ln in lines), lines
 
 
+def test_without_a_cxx_compiler_the_build_keeps_pythonfmu3s_binary_and_says_so(tmp_path, monkeypatch):
+    """The fallback: pythonfmu3's own binary (with a warning), which still runs the plant, starting
+    where the first step does since it drops startTime."""
+    import warnings
+    import zipfile
+
+    import pythonfmu3
+
+    from harness.build import build_plant
+    from harness.fmi3_binary import Fmi3BinaryWarning
+
+    monkeypatch.setenv("FLEXARM_CXX", "/bin/false")  # compiling fails
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fmu = build_plant(1, 2, "paper", tmp_path, fmi_version=3)
+    assert any(issubclass(w.category, Fmi3BinaryWarning) and "startTime" in str(w.message) for w in caught)
+    own = Path(pythonfmu3.__file__).parent / "resources" / "binaries" / "x86_64-linux" / "libpythonfmu-export.so"
+    with zipfile.ZipFile(fmu) as z:
+        assert z.read("binaries/x86_64-linux/FlexibleArm.so") == own.read_bytes()
+    with FMUInstance(fmu, name="bare", unzip_dir=tmp_path / "bare") as f:
+        f.initialize({"phi0[1,1]": 0.01}, start_time=0.5)
+        f.do_step(1e-3)
+        assert f.get(["time"])[0] == pytest.approx(0.501)
+
+
 def test_fmu_state_round_trips_bit_for_bit(systems, tmp_path):
     with _instance(systems, 3, tmp_path) as fmu:
         outputs = fmu.real_outputs()
