@@ -8,7 +8,7 @@ from harness.fmi3_fuzz import campaign, extracted
 
 pytest.importorskip("pythonfmu3")
 
-SEQUENCES_PER_FMU = 50  # 100 in all
+SEQUENCES_PER_FMU = 100  # 200 in all
 
 
 @pytest.fixture(scope="module")
