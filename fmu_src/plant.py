@@ -288,11 +288,17 @@ def _one_blas_thread():
     second thread waits for a core the host keeps busy is up to a hundred times slower
     (measured: the 64-bar eigenvalue problem in 13 ms on one thread, 1.7 s on two with the
     other core loaded)."""
+    import os
+
+    had = "KMP_DUPLICATE_LIB_OK" in os.environ
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:  # an environment without it: BLAS's own threading
         import contextlib
         return contextlib.nullcontext()
+    finally:
+        if not had:  # threadpoolctl sets it when imported: a guest leaves the host's environment alone
+            os.environ.pop("KMP_DUPLICATE_LIB_OK", None)
     return threadpool_limits(1, user_api="blas")
 
 

@@ -140,3 +140,18 @@ def test_the_auto_choice_runs_its_eigenvalue_problem_on_one_blas_thread(monkeypa
     p = ArmParameters(n_links=2, n_segments=8)
     assert highest_rate(PlantSimulator(p).model, np.zeros(2 * 9)) > 0
     assert seen and seen[0] == {1}, seen
+
+
+def test_the_plants_first_step_leaves_the_hosts_environment_alone():
+    """The auto choice's BLAS limit (threadpoolctl, which sets KMP_DUPLICATE_LIB_OK when it is
+    imported) must not change the host's environment variables: in a fresh process."""
+    code = ("import os; before = dict(os.environ)\n"
+            "from fmu_src.parameters import ArmParameters\n"
+            "from fmu_src.plant import PlantSimulator\n"
+            "PlantSimulator(ArmParameters(n_links=2, n_segments=8)).advance(1e-3)\n"
+            "changed = {k for k in set(before) | set(os.environ) if before.get(k) != os.environ.get(k)}\n"
+            "print(sorted(changed))\n")
+    env = {k: v for k, v in os.environ.items() if k != "KMP_DUPLICATE_LIB_OK"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", out.stdout
