@@ -27,17 +27,7 @@ from pythonfmu3 import Fmi3Causality, Fmi3Slave, Fmi3Variability, Float64, Int32
 from pythonfmu3.unit import Unit
 from pythonfmu3.variables import Dimension
 
-from fmu_src.slaves._fmi import UNITS, Status, _never_raises, _none, _values
-
-
-def _reports(method):
-    """A setter that returns False when it logged an error (flexarm's binary answers fmi3Error)."""
-    @functools.wraps(method)
-    def call(self, *args):
-        mark = self._errors_logged
-        method(self, *args)
-        return self._errors_logged == mark
-    return call
+from fmu_src.slaves._fmi import UNITS, Status, _never_raises, _none, _reported, _values
 
 
 def _reports_values(method):
@@ -150,22 +140,22 @@ class Fmi3Adapter(Fmi3Slave):
 
     get_float64 = _reports_values(_never_raises(_values(math.nan))(functools.wraps(Fmi3Slave.get_float64)(
         lambda self, vrs: self._finite_reals(vrs))))
-    set_float64 = _reports(_never_raises(_none)(functools.wraps(Fmi3Slave.set_float64)(
+    set_float64 = _reported(_never_raises(_none)(functools.wraps(Fmi3Slave.set_float64)(
         lambda self, vrs, values: self._set_finite_reals(vrs, values))))
     get_int32 = _reports_values(_never_raises(_values(0))(Fmi3Slave.get_int32))
     get_int64 = _reports_values(_never_raises(_values(0))(Fmi3Slave.get_int64))
     get_uint64 = _reports_values(_never_raises(_values(0))(Fmi3Slave.get_uint64))
     get_boolean = _reports_values(_never_raises(_values(False))(Fmi3Slave.get_boolean))
     get_string = _reports_values(_never_raises(_values(""))(Fmi3Slave.get_string))
-    set_int32 = _reports(_never_raises(_none)(functools.wraps(Fmi3Slave.set_int32)(
+    set_int32 = _reported(_never_raises(_none)(functools.wraps(Fmi3Slave.set_int32)(
         lambda self, vrs, values: (self._check_count(vrs, values), Fmi3Slave.set_int32(self, vrs, values)))))
-    set_int64 = _reports(_never_raises(_none)(functools.wraps(Fmi3Slave.set_int64)(
+    set_int64 = _reported(_never_raises(_none)(functools.wraps(Fmi3Slave.set_int64)(
         lambda self, vrs, values: (self._check_count(vrs, values), Fmi3Slave.set_int64(self, vrs, values)))))
-    set_uint64 = _reports(_never_raises(_none)(functools.wraps(Fmi3Slave.set_uint64)(
+    set_uint64 = _reported(_never_raises(_none)(functools.wraps(Fmi3Slave.set_uint64)(
         lambda self, vrs, values: (self._check_count(vrs, values), Fmi3Slave.set_uint64(self, vrs, values)))))
-    set_boolean = _reports(_never_raises(_none)(functools.wraps(Fmi3Slave.set_boolean)(
+    set_boolean = _reported(_never_raises(_none)(functools.wraps(Fmi3Slave.set_boolean)(
         lambda self, vrs, values: (self._check_count(vrs, values), Fmi3Slave.set_boolean(self, vrs, values)))))
-    set_string = _reports(_never_raises(_none)(functools.wraps(Fmi3Slave.set_string)(
+    set_string = _reported(_never_raises(_none)(functools.wraps(Fmi3Slave.set_string)(
         lambda self, vrs, values: (self._check_count(vrs, values, sized=False),
                                    Fmi3Slave.set_string(self, vrs, values)))))
 
