@@ -9,8 +9,9 @@ hang (no answer within --timeout s), nan (a non-finite Real with fmi2OK), poison
 environment or signal handlers changed). Exit code 1 if any sequence was not ok.
 
 ``--fmi-version 3`` fuzzes the FMI 3.0 twins instead (harness.engine.fmi3_fuzz); ``--misuse`` adds the
-calls only a guard in front of their binary could survive (freed and garbage handles, FMU states
-freed twice, model-exchange functions), which FMI 3.0 has not got.
+calls only the guard in front of their binary survives (freed and garbage handles, FMU states
+freed twice, model-exchange functions): build them without a C compiler (``FLEXARM_CC=/bin/false``)
+to see what they do to a host without it.
 """
 import argparse
 import sys

@@ -230,8 +230,8 @@ def compile_kernels() -> bool:
 
 def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -> Path:
     """Build ``<script_name>.fmu`` into ``out_dir`` from the slave ``script``: pythonfmu (FMI 2.0,
-    then the FMI guard as its binary) or pythonfmu3 (FMI 3.0, then pythonfmu3's export library as
-    :mod:`harness.engine.fmi3_binary` rebuilds it: the guard is FMI 2.0 only)."""
+    then the FMI guard as its binary) or pythonfmu3 (FMI 3.0, then the FMI 3.0 guard as its binary,
+    in front of pythonfmu3's export library as :mod:`harness.engine.fmi3_binary` rebuilds it)."""
     compile_kernels()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -259,7 +259,7 @@ def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -
     else:
         from harness.engine.fmi3_binary import install_fmi3_binary
 
-        install_fmi3_binary(dest)  # pythonfmu3's binary, rebuilt to pass startTime on and answer fmi3Error
+        install_fmi3_binary(dest)  # the FMI 3.0 guard, before pythonfmu3's library rebuilt to pass startTime on
     return dest
 
 

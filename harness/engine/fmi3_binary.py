@@ -4,7 +4,8 @@ pythonfmu3 (0.3.4) ships its C++ export library prebuilt. Its ``fmi3EnterInitial
 drops ``startTime``, and its setters answer fmi3OK whatever the slave did: a slave can only log
 a refusal, or raise, which is fmi3Fatal and frees the Python instance. :func:`fmi3_library`
 rebuilds that library from the sources pythonfmu3 installs (``pythonfmu3/pythonfmu-export``),
-with these changes (:data:`EDITS`), and :func:`install_fmi3_binary` makes it an FMU's binary:
+with these changes (:data:`EDITS`), and :func:`install_fmi3_binary` puts it in an FMU behind the
+FMI 3.0 guard (``native/fmi3_guard.c``, see below):
 
 * ``fmi3EnterInitializationMode`` calls the slave's ``setup_experiment(startTime)`` first;
 * ``setup_experiment``, ``enter_initialization_mode``, ``exit_initialization_mode``, the setters
@@ -24,6 +25,12 @@ with these changes (:data:`EDITS`), and :func:`install_fmi3_binary` makes it an 
   may release a reference it never took;
 * every slave instance gets the attribute ``binary_reports_errors = True``, so the slave knows
   that a ``None`` from a getter is an fmi3Error here (with pythonfmu3's own binary it would not be).
+
+The FMU's binary is the guard, which a host loads; it carries the library beside it as
+``binaries/<platform>/pythonfmu3-export.so`` and forwards every call to it once the call's instance
+and FMU state handles have been checked (a freed or garbage handle answers fmi3Error instead of
+ending the host process). Without a C compiler for the guard, the library itself is the binary
+and the build says so (:class:`Fmi3BinaryWarning`).
 
 The library is compiled with a C++ compiler (``FLEXARM_CXX``, else ``c++``, ``g++`` or ``clang++``
 on the PATH, else ``zig c++`` from the ``ziglang`` package) once per source, compiler and Python,
@@ -201,11 +208,18 @@ def fmi3_library() -> Path:
     return out
 
 
-def install_fmi3_binary(fmu: Path) -> bool:
-    """Make :func:`fmi3_library` the binary of the pythonfmu3 FMU ``fmu`` (rewritten in place).
+#: The name of the library behind the guard, in the FMU's binaries folder (the guard opens it).
+INNER_LIBRARY = "pythonfmu3-export.so"
 
-    Returns False, with a :class:`Fmi3BinaryWarning`, when it cannot be built: the FMU then keeps
-    pythonfmu3's binary."""
+
+def install_fmi3_binary(fmu: Path) -> bool:
+    """Make :func:`fmi3_library`, behind the FMI 3.0 guard, the binary of the pythonfmu3 FMU ``fmu``
+    (rewritten in place).
+
+    Returns False, with a :class:`Fmi3BinaryWarning`, when the library cannot be built: the FMU then
+    keeps pythonfmu3's binary. Without a C compiler for the guard (also a warning), the library
+    alone is the binary."""
+    from harness.engine import native
     from harness.engine.native import CompilerNotFound
 
     try:
@@ -215,6 +229,12 @@ def install_fmi3_binary(fmu: Path) -> bool:
                       "ignores startTime, and a refused value is only logged (the call answers fmi3OK)",
                       Fmi3BinaryWarning, stacklevel=3)
         return False
+    try:
+        guard = native.guard_library(3)
+    except (CompilerNotFound, RuntimeError) as exc:
+        warnings.warn(f"{fmu.name}: built without the FMI 3.0 guard ({exc}): a call with a freed or garbage "
+                      "instance or FMU state handle ends the host process", Fmi3BinaryWarning, stacklevel=3)
+        guard = None
     from fmpy import read_model_description
 
     ident = read_model_description(str(fmu), validate=False).coSimulation.modelIdentifier
@@ -227,6 +247,10 @@ def install_fmi3_binary(fmu: Path) -> bool:
             for info in src.infolist():
                 if info.filename != binary:
                     dst.writestr(info, src.read(info))
-            dst.write(library, binary)
+            if guard is None:
+                dst.write(library, binary)
+            else:
+                dst.write(guard, binary)
+                dst.write(library, f"binaries/{FMI3_PLATFORM}/{INNER_LIBRARY}")
     os.replace(tmp, fmu)
     return True

@@ -11,8 +11,8 @@ damaged serialized states. What is checked is the
 host's safety: no crash, no hang, no Real that is not finite after fmi3OK, the host's
 environment unchanged; any status is acceptable.
 
-Calls that only a guard in front of the binary could survive are left out unless ``misuse=True``
-(there is none for FMI 3.0): an instance used after fmi3FreeInstance, a handle that is no
+Calls that only a guard in front of the binary survives are left out unless ``misuse=True`` (the
+FMI 3.0 guard, ``harness/engine/native/fmi3_guard.c``): an instance used after fmi3FreeInstance, a handle that is no
 instance, an FMU state freed twice, the model-exchange functions on a co-simulation instance.
 """
 from __future__ import annotations

@@ -1,15 +1,17 @@
-"""The native part of the FMUs: a C compiler from the project's own install, and the FMI guard.
+"""The native part of the FMUs: a C compiler from the project's own install, and the FMI guards.
 
-Every flexarm FMU's Linux binary is ``native/fmi2_guard.c`` compiled here: a guard in front of
-pythonfmu's export library that loads Python by itself, enforces the FMI 2.0 state machine and
-checks every argument (see the top of that file). The compiler is, in this order:
+Every flexarm FMU's Linux binary is a guard compiled here. FMI 2.0: ``native/fmi2_guard.c``, in
+front of pythonfmu's export library, loads Python by itself, enforces the FMI 2.0 state machine
+and checks every argument (see the top of that file). FMI 3.0: ``native/fmi3_guard.c``, in front
+of pythonfmu3's export library (:mod:`harness.engine.fmi3_binary`), checks every instance and FMU
+state handle before the call reaches that library. The compiler is, in this order:
 
 1. ``FLEXARM_CC`` (a command, e.g. ``gcc`` or ``zig cc``), if set;
 2. ``zig cc`` from the ``ziglang`` package (a dependency of flexarm), targeting glibc 2.17 so
    the binary also loads on older Linux distributions than the one it was built on;
 3. ``cc``, ``gcc`` or ``clang`` on the ``PATH``.
 
-The guard is compiled once per source and compiler and cached under
+A guard is compiled once per source and compiler and cached under
 ``$XDG_CACHE_HOME/flexarm/native`` (``~/.cache/flexarm/native``).
 """
 from __future__ import annotations
@@ -27,6 +29,10 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent / "native"
 GUARD_SOURCE = HERE / "fmi2_guard.c"
 HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+#: ``{FMI major version: (source, the files it includes)}``
+GUARDS = {2: (GUARD_SOURCE, HEADERS),
+          3: (HERE / "fmi3_guard.c", ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h",
+                                      "fmi3_guard_forward.h"))}
 #: The FMI platform folder the guard is built for (None: no guard on this platform).
 FMI_PLATFORM = {("Linux", "x86_64"): "linux64", ("Linux", "aarch64"): "aarch64-linux"}.get(
     (platform.system(), platform.machine()))
@@ -93,8 +99,8 @@ def compile_c(sources, output, extra=(), compiler=None, shared=False) -> Path:
     return Path(output)
 
 
-def guard_library() -> Path:
-    """The compiled FMI guard for this platform (compiled on first use, then cached).
+def guard_library(fmi_version: int = 2) -> Path:
+    """The compiled FMI guard (of FMI ``fmi_version``) for this platform (compiled on first use, then cached).
 
     Raises
     ------
@@ -105,18 +111,19 @@ def guard_library() -> Path:
     """
     if FMI_PLATFORM is None:
         raise RuntimeError(f"the FMI guard is built for Linux only, not {platform.system()} {platform.machine()}")
+    source, headers = GUARDS[fmi_version]
     cc = c_compiler()
     digest = hashlib.sha256()
-    for path in [GUARD_SOURCE] + [HERE / h for h in HEADERS]:
+    for path in [source] + [HERE / h for h in headers]:
         digest.update(path.read_bytes())
     digest.update(" ".join(cc[-3:] if "ziglang" in cc else cc).encode())
-    out = cache_dir() / f"fmi2_guard-{digest.hexdigest()[:16]}.so"
+    out = cache_dir() / f"{source.stem}-{digest.hexdigest()[:16]}.so"
     if out.is_file():
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
         extra = [] if "ziglang" in cc else ["-Wno-format-truncation"] if "gcc" in Path(cc[0]).name or \
             Path(cc[0]).name == "cc" else []
-        built = compile_c([GUARD_SOURCE], Path(tmp) / out.name, extra=extra, compiler=cc, shared=True)
+        built = compile_c([source], Path(tmp) / out.name, extra=extra, compiler=cc, shared=True)
         os.replace(built, out)  # atomic: builds in parallel processes see a whole file or none
     return out
