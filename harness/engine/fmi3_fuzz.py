@@ -26,7 +26,8 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from harness.engine.fmi_fuzz import OUTCOMES, REALS, STEPS, STRINGS, Zygote, _classify, extracted  # noqa: F401
+from harness.engine.fmi_fuzz import (OUTCOMES, REALS, STEPS, STRINGS, Zygote, _classify, damaged_blob,  # noqa: F401
+                                     extracted, host_snapshot)
 
 INTEGERS = [0, 1, 2, 3, -1, 10, 200, 2000, 20000, 2 ** 31 - 1, -2 ** 31]
 BAD_UTF8 = ["fffe", "524144" + "c3", "eda080"]
@@ -146,15 +147,12 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
     """Run ``ops`` on the FMU extracted in ``fmu_dir`` with raw ctypes calls; the report."""
     import ctypes
     import math
-    import signal
     from ctypes import (CFUNCTYPE, POINTER, byref, c_bool, c_char_p, c_double, c_int, c_int32, c_size_t, c_uint32,
                         c_void_p)
     from xml.etree import ElementTree
 
     LOGGER = CFUNCTYPE(None, c_void_p, c_int, c_char_p, c_char_p)
-    env_before = dict(os.environ)
-    signals = (signal.SIGINT, signal.SIGTERM, signal.SIGSEGV, signal.SIGFPE)
-    handlers_before = [signal.getsignal(s) for s in signals]
+    host_before = host_snapshot()
 
     def load(d):
         root = ElementTree.parse(os.path.join(d, "modelDescription.xml")).getroot()
@@ -387,19 +385,7 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
                 if s == 0:
                     blobs[op[2]] = buf.raw[:size.value]
         if name == "deserialize":
-            variant, rnd = op[3], random.Random(op[4])
-            data = blobs.get(op[2]) or next(iter(blobs.values()), None) or b""
-            if variant == "truncated" and data:
-                data = data[:rnd.randint(0, len(data) - 1)]
-            elif variant == "flipped" and data:
-                i = rnd.randrange(len(data))
-                data = data[:i] + bytes([data[i] ^ (1 << rnd.randrange(8))]) + data[i + 1:]
-            elif variant == "other_fmu":
-                data = other["blob"] or b""
-            elif variant == "garbage":
-                data = bytes(rnd.getrandbits(8) for _ in range(rnd.choice([1, 16, 100, 5000])))
-            elif variant == "empty":
-                data = b""
+            data = damaged_blob(op[3], op[4], blobs, op[2], other["blob"])
             st = c_void_p()
             s = count(name, F["fmi3DeserializeFMUState"](h, data, len(data), byref(st)))
             if s == 0:
@@ -415,7 +401,7 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
         F["fmi3FreeInstance"](h)
     if other["inst"]:
         G["fmi3FreeInstance"](other["inst"])
-    if dict(os.environ) != env_before or [signal.getsignal(s) for s in signals] != handlers_before:
+    if host_snapshot() != host_before:
         report["poisoned"] = "environment or signal handlers changed"
     report["log_lines"] = log_count[0]
     return report

@@ -151,12 +151,40 @@ def sequence(seed: int, variables: list, n_ops: int = 60) -> list:
     return ops
 
 
+def damaged_blob(variant: str, seed: int, blobs: dict, key, other_blob) -> bytes:
+    """The serialized state a ``deserialize`` op hands over: the one saved under ``key`` (else
+    any saved one), truncated or with a bit flipped (drawn from ``seed``), another FMU's, random
+    bytes, or nothing."""
+    rnd = random.Random(seed)
+    data = blobs.get(key) or next(iter(blobs.values()), None) or b""
+    if variant == "truncated" and data:
+        data = data[:rnd.randint(0, len(data) - 1)]
+    elif variant == "flipped" and data:
+        i = rnd.randrange(len(data))
+        data = data[:i] + bytes([data[i] ^ (1 << rnd.randrange(8))]) + data[i + 1:]
+    elif variant == "other_fmu":
+        data = other_blob or b""
+    elif variant == "garbage":
+        data = bytes(rnd.getrandbits(8) for _ in range(rnd.choice([1, 16, 100, 5000])))
+    elif variant == "empty":
+        data = b""
+    return data
+
+
+def host_snapshot():
+    """What an FMU must leave as it found it: the environment and the handlers of the signals a
+    host relies on (compare two snapshots)."""
+    import signal
+
+    return dict(os.environ), [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGSEGV,
+                                                             signal.SIGFPE)]
+
+
 # ------------------------------------------------------------------ the child
 def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
     """Run ``ops`` on the FMU extracted in ``fmu_dir`` with raw ctypes calls; the report."""
     import ctypes
     import math
-    import signal
     from ctypes import POINTER, byref, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_p
 
     from ctypes import CFUNCTYPE, Structure
@@ -185,9 +213,7 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
         return SimpleNamespace(guid=root.get("guid"), modelVariables=variables,
                                coSimulation=SimpleNamespace(modelIdentifier=ident))
 
-    env_before = dict(os.environ)
-    signals = (signal.SIGINT, signal.SIGTERM, signal.SIGSEGV, signal.SIGFPE)
-    handlers_before = [signal.getsignal(s) for s in signals]
+    host_before = host_snapshot()
 
     def load(d):
         md = read_model_description(os.path.join(d, "modelDescription.xml"), validate=False)
@@ -395,19 +421,7 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
                 if s == 0:
                     blobs[op[2]] = buf.raw[:size.value]
         if name == "deserialize":
-            variant, rnd = op[3], random.Random(op[4])
-            data = blobs.get(op[2]) or next(iter(blobs.values()), None) or b""
-            if variant == "truncated" and data:
-                data = data[:rnd.randint(0, len(data) - 1)]
-            elif variant == "flipped" and data:
-                i = rnd.randrange(len(data))
-                data = data[:i] + bytes([data[i] ^ (1 << rnd.randrange(8))]) + data[i + 1:]
-            elif variant == "other_fmu":
-                data = other["blob"] or b""
-            elif variant == "garbage":
-                data = bytes(rnd.getrandbits(8) for _ in range(rnd.choice([1, 16, 100, 5000])))
-            elif variant == "empty":
-                data = b""
+            data = damaged_blob(op[3], op[4], blobs, op[2], other["blob"])
             st = c_void_p()
             s = count(name, F["fmi2DeSerializeFMUstate"](h, data, len(data), byref(st)))
             if s == 0:
@@ -429,7 +443,7 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
         F["fmi2FreeInstance"](h)
     if other["inst"]:
         G["fmi2FreeInstance"](other["inst"])
-    if dict(os.environ) != env_before or [signal.getsignal(s) for s in signals] != handlers_before:
+    if host_snapshot() != host_before:
         report["poisoned"] = "environment or signal handlers changed"
     report["log_lines"] = log_count[0]
     return report
