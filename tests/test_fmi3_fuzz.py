@@ -3,27 +3,18 @@ no Real that is not finite after fmi3OK, the host left as it was (harness.engine
 ``benchmarks/fuzz_fmi.py --fmi-version 3`` runs more, and ``--misuse`` what only a guard could survive."""
 import pytest
 
-from harness.build import build_plant, build_system
-from harness.engine.fmi3_fuzz import campaign, extracted
+from harness.engine.fmi3_fuzz import campaign
 
 pytest.importorskip("pythonfmu3")
 
 SEQUENCES_PER_FMU = 100  # 200 in all
 
 
-@pytest.fixture(scope="module")
-def fuzz_targets(tmp_path_factory):
-    root = tmp_path_factory.mktemp("fuzz3")
-    paths = build_system(2, 4, "paper", root / "fmus", fmi_version=3)
-    other = extracted(build_plant(1, 3, "paper", root / "fmus", fmi_version=3), root / "other")
-    return {name: (extracted(paths[name], root / name), other) for name in ("plant", "controller")}
-
-
-def test_fmi3_fuzzed_call_sequences_neither_crash_nor_hang_nor_return_nan(fuzz_targets):
-    result = campaign(fuzz_targets, range(SEQUENCES_PER_FMU), workers=2, timeout=120)
+def test_fmi3_fuzzed_call_sequences_neither_crash_nor_hang_nor_return_nan(fmi3_fuzz_targets):
+    result = campaign(fmi3_fuzz_targets, range(SEQUENCES_PER_FMU), workers=2, timeout=120)
     print(f"\n{result['counts']}, {result['calls']} calls in {result['seconds']:.0f} s")
     bad = [f"{f['fmu']} seed {f['seed']}: {f['outcome']} ({f['detail'][:300]})" for f in result["failures"]]
     assert not bad, "\n".join(bad)
-    for name in fuzz_targets:
+    for name in fmi3_fuzz_targets:
         assert result["counts"][name]["ok"] == SEQUENCES_PER_FMU
     assert result["calls"] > 2 * SEQUENCES_PER_FMU * 25  # the sequences ran, call after call

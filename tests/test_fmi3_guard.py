@@ -9,20 +9,12 @@ import zipfile
 
 import pytest
 
-from harness.build import build_plant, build_system
-from harness.engine.fmi3_fuzz import campaign, extracted
+from harness.build import build_plant
+from harness.engine.fmi3_fuzz import campaign
 
 pytest.importorskip("pythonfmu3")
 
 SEQUENCES_PER_FMU = 50  # 100 in all
-
-
-@pytest.fixture(scope="module")
-def fmi3_fmus(tmp_path_factory):
-    root = tmp_path_factory.mktemp("guard3")
-    paths = build_system(2, 4, "paper", root / "fmus", fmi_version=3)
-    other = extracted(build_plant(1, 3, "paper", root / "fmus", fmi_version=3), root / "other")
-    return {name: (extracted(paths[name], root / name), other) for name in ("plant", "controller")}
 
 
 def test_the_forwarding_functions_are_generated_from_the_header():
@@ -37,19 +29,19 @@ def test_the_forwarding_functions_are_generated_from_the_header():
         "run python harness/engine/native/gen_fmi3_forward.py"
 
 
-def test_the_binary_is_the_guard_with_pythonfmu3s_library_beside_it(fmi3_fmus):
-    d = fmi3_fmus["plant"][0]
+def test_the_binary_is_the_guard_with_pythonfmu3s_library_beside_it(fmi3_fuzz_targets):
+    d = fmi3_fuzz_targets["plant"][0]
     binaries = d / "binaries" / "x86_64-linux"
     assert sorted(p.name for p in binaries.iterdir()) == ["FlexibleArm.so", "pythonfmu3-export.so"]
     assert b"pythonfmu3-export.so" in (binaries / "FlexibleArm.so").read_bytes()
 
 
-def test_misuse_fuzz_neither_crashes_nor_hangs(fmi3_fmus):
-    result = campaign(fmi3_fmus, range(SEQUENCES_PER_FMU), workers=2, timeout=120, misuse=True)
+def test_misuse_fuzz_neither_crashes_nor_hangs(fmi3_fuzz_targets):
+    result = campaign(fmi3_fuzz_targets, range(SEQUENCES_PER_FMU), workers=2, timeout=120, misuse=True)
     print(f"\n{result['counts']}, {result['calls']} calls in {result['seconds']:.0f} s")
     bad = [f"{f['fmu']} seed {f['seed']}: {f['outcome']} ({f['detail'][:300]})" for f in result["failures"]]
     assert not bad, "\n".join(bad)
-    for name in fmi3_fmus:
+    for name in fmi3_fuzz_targets:
         assert result["counts"][name]["ok"] == SEQUENCES_PER_FMU
     assert result["calls"] > 2 * SEQUENCES_PER_FMU * 25
 
@@ -115,8 +107,8 @@ _HOST = textwrap.dedent(r"""
 """)
 
 
-def test_freed_and_garbage_handles_answer_fmi3error(fmi3_fmus):
-    run = subprocess.run([sys.executable, "-c", _HOST, str(fmi3_fmus["plant"][0])], capture_output=True,
+def test_freed_and_garbage_handles_answer_fmi3error(fmi3_fuzz_targets):
+    run = subprocess.run([sys.executable, "-c", _HOST, str(fmi3_fuzz_targets["plant"][0])], capture_output=True,
                          text=True, timeout=120)
     assert run.returncode == 0, f"the host ended with {run.returncode}: {run.stderr[-2000:]}"
     out = json.loads(run.stdout.strip().splitlines()[-1])
