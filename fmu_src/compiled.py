@@ -1122,8 +1122,10 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, stats, max_steps):
                     x = (t + hs * _RC[i] - t_old) / h_prev
                     for j in range(ny):
                         Z[i, j] = y_old[j] + Q[j, 0] * x + Q[j, 1] * x * x + Q[j, 2] * x * x * x - y[j]
-            else:
-                Z[:, :] = 0.0
+            else:  # first step of the call: the explicit Euler line through the stages
+                for i in range(3):
+                    for j in range(ny):
+                        Z[i, j] = _RC[i] * hs * f[j]
             for j in range(ny):
                 scale[j] = atol + abs(y[j]) * rtol
             converged = False

@@ -127,6 +127,33 @@ def test_implicit_methods_are_not_bound_by_stiffness():
     assert steps["BDF5"] * 5 < steps["DOPRI5"], steps
 
 
+@pytest.mark.parametrize("rtol", [1e-5, 1e-8])
+def test_radau5_starts_each_communication_step_without_a_train_of_rejections(rtol):
+    """The straight task's tips pulled along their desired path by the interface springs,
+    1e-2 s communication steps. RADAU5 has no collocation polynomial of its own at the start of
+    a call to predict the Newton iterates from; started from zero corrections it rejected 3 to
+    3.6 steps per communication step here (152 and 181 in 50), from the explicit Euler line
+    through its stages 0.4 and 0.9."""
+    from fmu_src.trajectory import STRAIGHT, Trajectory
+
+    p = ArmParameters()
+    traj = Trajectory(STRAIGHT, p.L, T_task=2.0)
+    sim = PlantSimulator(p, rtol=rtol, atol=rtol * 1e-2, method="RADAU5")
+
+    def springs(t1):
+        x, v, a = traj.desired_state(t1)
+        return PlantInputs(np.zeros(2), np.zeros((2, 4)), np.zeros(2),
+                           InterfaceSprings(np.full(2, 4e5), np.zeros(2), t1, x, v, a))
+
+    sim.inputs = springs(0.0)
+    n_steps = 50
+    for k in range(n_steps):
+        sim.advance(1e-2, springs((k + 1) * 1e-2))
+    stats = dict(zip(compiled.STATS, sim.stats.tolist()))
+    assert stats["rejected"] < 1.5 * n_steps, stats
+    assert stats["steps"] > 5 * n_steps, stats  # the steps are set by the motion, not the communication
+
+
 @pytest.mark.parametrize("method", ["RADAU5", "BDF5"])
 def test_implicit_failure_leaves_the_state_unchanged(method):
     sim = PlantSimulator(ArmParameters(n_links=2, n_segments=4), method=method)
