@@ -17,6 +17,11 @@ real-time factor, and the cost of one macro step (last run) split into
 
     python benchmarks/bench_cosim.py [--step 5e-5] [--stop-time 2.0] [--coupling gauss-seidel]
     python benchmarks/bench_cosim.py --coupling interface-gauss-seidel --step 1e-3
+    python benchmarks/bench_cosim.py --coupling interface-gauss-seidel --step 1e-2 --integrator BDF5 --tolerance 1e-5 --accuracy
+
+``--accuracy`` also runs the same system (same coupling and step) with the plant at RADAU5,
+tolerance 1e-11, and prints how far the timed run is from it: the largest tip distance (m) and
+the relative difference of the largest ``|phi_11|``: what a looser plant tolerance costs.
 """
 from __future__ import annotations
 
@@ -24,6 +29,8 @@ import argparse
 import gc
 import tempfile
 import time
+
+import numpy as np
 
 from fmu_src.controller import EnergyController
 from fmu_src.plant import PlantSimulator
@@ -69,6 +76,8 @@ def main(argv=None):
                     help="the plant FMU's step integrator (default: the scenario's, DOPRI5)")
     ap.add_argument("--tolerance", type=float, default=None,
                     help="the plant FMU's relative tolerance (default: the FMU's, 1e-8)")
+    ap.add_argument("--accuracy", action="store_true",
+                    help="also measure the distance from the same run with the plant at RADAU5, tolerance 1e-11")
     ap.add_argument("--repeat", type=int, default=2,
                     help="co-simulation runs (the first in a process also loads the compiled kernels)")
     args = ap.parse_args(argv)
@@ -111,6 +120,13 @@ def main(argv=None):
                 t_ctrl.restore()
                 t_traj.restore()
         wall_fmu = walls[-1]
+        if args.accuracy:
+            tight = {**params["plant"], "integrator": "RADAU5", "tolerance": 1e-11}
+            ref_ssp = build_system(2, sc.n_segments, sc.discretization, f"{tmp}/tight", plant_parameters=tight,
+                                   controller_parameters=params["controller"], stop_time=sc.stop_time,
+                                   kind=kind)["ssp"]
+            tight_result = cosimulate(ref_ssp, args.stop_time, args.step, coupling=base,
+                                      output_interval=max(1e-3, args.step))
     if t_plant.calls < n_steps:
         raise SystemExit("the FMUs did not use this process's fmu_src: install the project "
                          "(pip install -e .) so the split can be measured")
@@ -130,6 +146,13 @@ def main(argv=None):
               f"{'  (loads the compiled kernels)' if k == 0 and len(walls) > 1 else ''}")
     for c in checks:
         print(f"  {c.name}: {'pass' if c.passed else 'FAIL'} ({c.value:.3g} {c.unit}, limit {c.limit:.3g})")
+    if args.accuracy:
+        tip = max(float(np.max(np.hypot(result[f"plant.x_tip[{i}]"] - tight_result[f"plant.x_tip[{i}]"],
+                                        result[f"plant.y_tip[{i}]"] - tight_result[f"plant.y_tip[{i}]"])))
+                  for i in (1, 2))
+        phi, phi_tight = (float(np.max(np.abs(r["plant.phi[1,1]"]))) for r in (result, tight_result))
+        print(f"  from the plant at RADAU5 1e-11 (same coupling and step): tips {tip:.2e} m, "
+              f"max |phi_11| {(phi - phi_tight) / phi_tight:+.2e}")
     print(f"  co-simulation through the FMUs : {wall_fmu:8.3f} s wall  ({wall_fmu / args.stop_time:.3f} x real time)")
     print(f"  monolithic reference (LSODA)   : {wall_ref:8.2f} s wall  ({wall_ref / args.stop_time:.2f} x real time)")
     print(f"  ratio FMUs / reference         : {wall_fmu / wall_ref:8.2f}")
