@@ -4,7 +4,8 @@ Every flexarm FMU's Linux binary is a guard compiled here. FMI 2.0: ``native/fmi
 front of pythonfmu's export library, loads Python by itself, enforces the FMI 2.0 state machine
 and checks every argument (see the top of that file). FMI 3.0: ``native/fmi3_guard.c``, in front
 of pythonfmu3's export library (:mod:`harness.engine.fmi3_binary`), checks every instance and FMU
-state handle before the call reaches that library. The compiler is, in this order:
+state handle before the call reaches that library. Both compile with ``native/fmi_runtime.c``,
+what they share (loading Python in a host without it, the runtime file). The compiler is, in this order:
 
 1. ``FLEXARM_CC`` (a command, e.g. ``gcc`` or ``zig cc``), if set;
 2. ``zig cc`` from the ``ziglang`` package (a dependency of flexarm), targeting glibc 2.17 so
@@ -28,11 +29,13 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent / "native"
 GUARD_SOURCE = HERE / "fmi2_guard.c"
-HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
-#: ``{FMI major version: (source, the files it includes)}``
-GUARDS = {2: (GUARD_SOURCE, HEADERS),
-          3: (HERE / "fmi3_guard.c", ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h",
-                                      "fmi3_guard_forward.h"))}
+#: What both guards are compiled with (Python for a host without it, the runtime file).
+RUNTIME_SOURCE = HERE / "fmi_runtime.c"
+HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h", "fmi_runtime.h")
+#: ``{FMI major version: (sources, the files they include)}``
+GUARDS = {2: ((GUARD_SOURCE, RUNTIME_SOURCE), HEADERS),
+          3: ((HERE / "fmi3_guard.c", RUNTIME_SOURCE), ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h",
+                                                       "fmi3_guard_forward.h", "fmi_runtime.h"))}
 #: The FMI platform folder the guard is built for (None: no guard on this platform).
 FMI_PLATFORM = {("Linux", "x86_64"): "linux64", ("Linux", "aarch64"): "aarch64-linux"}.get(
     (platform.system(), platform.machine()))
@@ -111,19 +114,19 @@ def guard_library(fmi_version: int = 2) -> Path:
     """
     if FMI_PLATFORM is None:
         raise RuntimeError(f"the FMI guard is built for Linux only, not {platform.system()} {platform.machine()}")
-    source, headers = GUARDS[fmi_version]
+    sources, headers = GUARDS[fmi_version]
     cc = c_compiler()
     digest = hashlib.sha256()
-    for path in [source] + [HERE / h for h in headers]:
+    for path in list(sources) + [HERE / h for h in headers]:
         digest.update(path.read_bytes())
     digest.update(" ".join(cc[-3:] if "ziglang" in cc else cc).encode())
-    out = cache_dir() / f"{source.stem}-{digest.hexdigest()[:16]}.so"
+    out = cache_dir() / f"{sources[0].stem}-{digest.hexdigest()[:16]}.so"
     if out.is_file():
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
         extra = [] if "ziglang" in cc else ["-Wno-format-truncation"] if "gcc" in Path(cc[0]).name or \
             Path(cc[0]).name == "cc" else []
-        built = compile_c([source], Path(tmp) / out.name, extra=extra, compiler=cc, shared=True)
+        built = compile_c(sources, Path(tmp) / out.name, extra=extra, compiler=cc, shared=True)
         os.replace(built, out)  # atomic: builds in parallel processes see a whole file or none
     return out

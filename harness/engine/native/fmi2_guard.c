@@ -10,7 +10,9 @@
  *   load it. If the process has no Python, this library opens the libpython the FMU was built
  *   with (resources/flexarm_runtime.txt; the environment variable FLEXARM_PYTHON names another
  *   interpreter or libpython) with RTLD_GLOBAL, initializes it without signal handlers, adds
- *   the recorded site-packages, and releases the GIL. The interpreter is never finalized.
+ *   the recorded site-packages, and releases the GIL. The interpreter is never finalized. (This
+ *   part, with the runtime file's format and other utilities, is in fmi_runtime.c, which the
+ *   FMI 3.0 guard shares.)
  * - The FMI 2.0 state machine, with the state masks of the Modelica Reference-FMUs: a call in
  *   the wrong state returns fmi2Error with a log line and changes nothing.
  * - Arguments checked against the model description (resources/flexarm_runtime.txt): value
@@ -44,8 +46,6 @@
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
-#include <errno.h>
-#include <glob.h>
 #include <limits.h>
 #include <math.h>
 #include <pthread.h>
@@ -54,12 +54,10 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/stat.h>
-#include <unistd.h>
 
 #include "fmi2Functions.h"
+#include "fmi_runtime.h"
 
-#define RUNTIME_FILE "flexarm_runtime.txt"
 #define INNER_LIBRARY "pythonfmu-export.so"
 #define MAX_NVR (1u << 20)           /* values per get/set call */
 #define MAX_STRING (1u << 16)         /* bytes per String value */
@@ -126,9 +124,7 @@ typedef struct Model {
     char *guid;
     size_t n_vars;      /* value references are 0 .. n_vars - 1 (pythonfmu numbers them so) */
     Var *vars;
-    char *py_executable, *py_libpython, *py_home;
-    char **py_site;
-    size_t n_site;
+    FlxPython python;   /* the Python the FMU was built with */
 } Model;
 
 static Model *g_models;
@@ -317,60 +313,6 @@ static fmi2Status finish(Instance *I, const char *fn, fmi2Status s, int state_on
 }
 
 /* ------------------------------------------------------------------ small utilities */
-static char *dup_str(const char *s) {
-    size_t n = strlen(s) + 1;
-    char *d = malloc(n);
-    if (d) memcpy(d, s, n);
-    return d;
-}
-
-static int is_dir(const char *p) {
-    struct stat st;
-    return p && stat(p, &st) == 0 && S_ISDIR(st.st_mode);
-}
-
-static int is_file(const char *p) {
-    struct stat st;
-    return p && stat(p, &st) == 0 && S_ISREG(st.st_mode);
-}
-
-static int hexval(char c) {
-    if (c >= '0' && c <= '9') return c - '0';
-    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
-    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
-    return -1;
-}
-
-/* fmuResourceLocation (file:///path, file://localhost/path, file:/path or a plain path) as a
- * decoded path without a trailing slash; NULL if it is not a local folder. */
-static char *resources_path(const char *uri) {
-    const char *p = uri;
-    char *out, *o;
-    size_t n;
-    if (!uri) return NULL;
-    if (!strncmp(p, "file://localhost/", 17)) p += 16;
-    else if (!strncmp(p, "file:///", 8)) p += 7;
-    else if (!strncmp(p, "file:/", 6)) p += 5;
-    else if (!strncmp(p, "file:", 5)) return NULL; /* file://host/...: not local */
-    if (*p != '/') return NULL;
-    n = strlen(p);
-    if (n >= PATH_MAX) return NULL;
-    out = o = malloc(n + 1);
-    if (!out) return NULL;
-    while (*p) {
-        if (p[0] == '%' && hexval(p[1]) >= 0 && hexval(p[2]) >= 0) {
-            *o++ = (char)(hexval(p[1]) * 16 + hexval(p[2]));
-            p += 3;
-        } else {
-            *o++ = *p++;
-        }
-    }
-    *o = 0;
-    while (o > out + 1 && o[-1] == '/') *--o = 0;
-    if (strlen(out) != (size_t)(o - out) || !is_dir(out)) { free(out); return NULL; } /* an encoded NUL */
-    return out;
-}
-
 static int valid_utf8(const unsigned char *s, size_t max) {
     size_t i = 0;
     while (s[i]) {
@@ -385,78 +327,33 @@ static int valid_utf8(const unsigned char *s, size_t max) {
     return 1;
 }
 
-static uint32_t crc32(const unsigned char *p, size_t n) {
-    uint32_t c = 0xFFFFFFFFu;
-    for (size_t i = 0; i < n; i++) {
-        c ^= p[i];
-        for (int k = 0; k < 8; k++) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
-    }
-    return ~c;
-}
-
 /* ------------------------------------------------------------------ the runtime file */
 static void free_model(Model *m) {
     size_t k;
     if (!m) return;
     for (k = 0; k < m->n_vars; k++) free(m->vars[k].name);
-    for (k = 0; k < m->n_site; k++) free(m->py_site[k]);
-    free(m->vars); free(m->py_site); free(m->resources); free(m->guid);
-    free(m->py_executable); free(m->py_libpython); free(m->py_home);
+    flx_python_free(&m->python);
+    free(m->vars); free(m->resources); free(m->guid);
     free(m);
 }
 
-/* Split ``line`` at tabs into at most ``max`` fields; returns their number. */
-static int fields(char *line, char **f, int max) {
-    int n = 0;
-    f[n++] = line;
-    for (char *p = line; *p && n < max; p++)
-        if (*p == '\t') { *p = 0; f[n++] = p + 1; }
-    return n;
-}
-
 static Model *read_model(const char *resources, char *err, size_t errn) {
-    char path[PATH_MAX + 64], *text = NULL, *line, *next, *f[8];
-    FILE *fh;
-    long size;
+    char path[PATH_MAX + 64], *text, *line, *next, *f[8];
     Model *m = calloc(1, sizeof *m);
-    size_t cap_vars = 0, cap_site = 0;
+    size_t cap_vars = 0;
     if (!m) { snprintf(err, errn, "out of memory"); return NULL; }
-    snprintf(path, sizeof path, "%s/%s", resources, RUNTIME_FILE);
-    fh = fopen(path, "rb");
-    if (!fh) { snprintf(err, errn, "cannot read %s: %s", path, strerror(errno)); goto fail; }
-    if (fseek(fh, 0, SEEK_END) || (size = ftell(fh)) < 0 || size > (16L << 20) || fseek(fh, 0, SEEK_SET)) {
-        fclose(fh);
-        snprintf(err, errn, "%s: unreadable or too large", path);
-        goto fail;
-    }
-    text = malloc((size_t)size + 1);
-    if (!text || fread(text, 1, (size_t)size, fh) != (size_t)size) {
-        fclose(fh);
-        snprintf(err, errn, "%s: read failed", path);
-        goto fail;
-    }
-    fclose(fh);
-    text[size] = 0;
-    m->resources = dup_str(resources);
+    snprintf(path, sizeof path, "%s/%s", resources, FLX_RUNTIME_FILE);
+    if (!(text = flx_read_text(path, err, errn))) goto fail;
+    m->resources = flx_dup(resources);
     for (line = text; line && *line; line = next) {
         int n;
         next = strchr(line, '\n');
         if (next) *next++ = 0;
-        n = fields(line, f, 8);
+        n = flx_fields(line, f, 8);
+        if (flx_python_line(&m->python, f, n)) continue; /* the Python the FMU was built with */
         if (n == 2 && !strcmp(f[0], "guid")) {
             free(m->guid);
-            m->guid = dup_str(f[1]);
-        } else if (n == 3 && !strcmp(f[0], "python")) {
-            if (!strcmp(f[1], "executable")) { free(m->py_executable); m->py_executable = dup_str(f[2]); }
-            else if (!strcmp(f[1], "libpython")) { free(m->py_libpython); m->py_libpython = dup_str(f[2]); }
-            else if (!strcmp(f[1], "home")) { free(m->py_home); m->py_home = dup_str(f[2]); }
-            else if (!strcmp(f[1], "site")) {
-                if (m->n_site == cap_site) {
-                    cap_site = cap_site ? 2 * cap_site : 4;
-                    m->py_site = realloc(m->py_site, cap_site * sizeof *m->py_site);
-                }
-                m->py_site[m->n_site++] = dup_str(f[2]);
-            }
+            m->guid = flx_dup(f[1]);
         } else if (n == 6 && !strcmp(f[0], "var")) {
             char *end;
             unsigned long vr = strtoul(f[1], &end, 10);
@@ -473,7 +370,7 @@ static Model *read_model(const char *resources, char *err, size_t errn) {
                                     : f[3][0];
             m->vars[vr].variability = !strcmp(f[4], "continuous") ? 'n' : f[4][0];
             free(m->vars[vr].name);
-            m->vars[vr].name = dup_str(f[5]);
+            m->vars[vr].name = flx_dup(f[5]);
         }
     }
     free(text);
@@ -497,157 +394,16 @@ static Model *model_for(const char *resources, char *err, size_t errn) {
     return m;
 }
 
-/* ------------------------------------------------------------------ Python */
-typedef int (*IntVoid)(void);
-typedef void (*InitEx)(int);
-typedef void *(*PtrVoid)(void);
-typedef int (*RunString)(const char *, void *);
-
-/* FLEXARM_PYTHON: an interpreter (a venv's bin/python works) or a libpython file. Fills the
- * library, the home (prefix) and a site-packages folder, if any. */
-static int python_from_env(const char *spec, char *lib, char *home, char *site, char *err, size_t errn) {
-    char real[PATH_MAX], buf[PATH_MAX], *slash;
-    const char *base = strrchr(spec, '/');
-    glob_t g;
-    site[0] = 0;
-    base = base ? base + 1 : spec;
-    if (!realpath(spec, real)) { snprintf(err, errn, "FLEXARM_PYTHON=%s: %s", spec, strerror(errno)); return 0; }
-    if (!strncmp(base, "libpython", 9)) {
-        snprintf(lib, PATH_MAX, "%s", real);
-    } else {
-        /* <prefix>/bin/python3 -> <prefix>/lib/libpython3.*.so* */
-        snprintf(buf, sizeof buf, "%s", real);
-        if ((slash = strrchr(buf, '/'))) *slash = 0;
-        if ((slash = strrchr(buf, '/'))) *slash = 0;
-        snprintf(home, PATH_MAX, "%s", buf);
-        {
-            char pattern[PATH_MAX + 32];
-            snprintf(pattern, sizeof pattern, "%s/lib/libpython3*.so*", home);
-            if (glob(pattern, 0, NULL, &g) != 0) g.gl_pathc = 0;
-        }
-        if (g.gl_pathc == 0) {
-            snprintf(err, errn, "FLEXARM_PYTHON=%s: no shared libpython under %s/lib (a Python built "
-                     "with --enable-shared is needed)", spec, home);
-            return 0;
-        }
-        snprintf(lib, PATH_MAX, "%s", g.gl_pathv[0]);
-        globfree(&g);
-        /* a virtual environment: <venv>/pyvenv.cfg next to bin/ */
-        snprintf(buf, sizeof buf, "%s", spec);
-        if ((slash = strrchr(buf, '/'))) *slash = 0;
-        if ((slash = strrchr(buf, '/'))) *slash = 0;
-        {
-            char cfg[PATH_MAX + 32];
-            snprintf(cfg, sizeof cfg, "%s/pyvenv.cfg", buf);
-            if (is_file(cfg)) {
-                snprintf(cfg, sizeof cfg, "%s/lib/python3*/site-packages", buf);
-                if (glob(cfg, 0, NULL, &g) == 0 && g.gl_pathc > 0) snprintf(site, PATH_MAX, "%s", g.gl_pathv[0]);
-                globfree(&g);
-            }
-        }
-        return 1;
-    }
-    /* <prefix>/lib/libpython...: the home is <prefix> */
-    snprintf(buf, sizeof buf, "%s", lib);
-    if ((slash = strrchr(buf, '/'))) *slash = 0;
-    if ((slash = strrchr(buf, '/'))) *slash = 0;
-    snprintf(home, PATH_MAX, "%s", buf);
-    return 1;
-}
-
-static void append_hex(char *dst, size_t n, const char *s) {
-    size_t len = strlen(dst);
-    for (; *s && len + 3 < n; s++, len += 2) sprintf(dst + len, "%02x", (unsigned char)*s);
-}
-
-static int ensure_python(Model *m, char *err, size_t errn) {
-    static int ready = 0;
-    IntVoid is_initialized;
-    void *lib = RTLD_DEFAULT;
-    char libpath[PATH_MAX] = "", home[PATH_MAX] = "", site[PATH_MAX] = "";
-    const char *spec = getenv("FLEXARM_PYTHON");
-    int use_recorded = 1;
-    pthread_mutex_lock(&g_lock);
-    if (ready) goto done;
-    /* a Python host (fmpy, libcosimpy) already has the C API in the process: use that one */
-    is_initialized = (IntVoid)dlsym(RTLD_DEFAULT, "Py_IsInitialized");
-    if (!is_initialized) {
-        if (spec && *spec) {
-            if (!python_from_env(spec, libpath, home, site, err, errn)) goto done;
-            use_recorded = 0;
-        } else if (m->py_libpython && *m->py_libpython) {
-            snprintf(libpath, sizeof libpath, "%s", m->py_libpython);
-            if (m->py_home) snprintf(home, sizeof home, "%s", m->py_home);
-        } else {
-            snprintf(err, errn, "the process has no Python and this FMU was built with a Python without a "
-                     "shared libpython; set FLEXARM_PYTHON to a Python 3 interpreter built with --enable-shared");
-            goto done;
-        }
-        lib = dlopen(libpath, RTLD_NOW | RTLD_GLOBAL);
-        if (!lib) {
-            snprintf(err, errn, "cannot load Python (%s): %s; set FLEXARM_PYTHON to the Python 3 interpreter "
-                     "(or libpython) that has numpy, scipy and numba", libpath, dlerror());
-            goto done;
-        }
-        is_initialized = (IntVoid)dlsym(lib, "Py_IsInitialized");
-        if (!is_initialized) { snprintf(err, errn, "%s has no Py_IsInitialized", libpath); goto done; }
-    }
-    if (!is_initialized()) {
-        InitEx init = (InitEx)dlsym(lib, "Py_InitializeEx");
-        PtrVoid save = (PtrVoid)dlsym(lib, "PyEval_SaveThread");
-        RunString run = (RunString)dlsym(lib, "PyRun_SimpleStringFlags");
-        const char *old = getenv("PYTHONHOME");
-        char *saved = old ? dup_str(old) : NULL;
-        char code[16384];
-        size_t k;
-        if (!init || !save || !run) {
-            snprintf(err, errn, "%s lacks the Python C API", libpath[0] ? libpath : "the process");
-            free(saved);
-            goto done;
-        }
-        /* the prefix of that Python, for this initialization only (the host's environment is restored) */
-        if (home[0]) setenv("PYTHONHOME", home, 1);
-        init(0); /* no signal handlers: the host keeps its own */
-        if (saved) setenv("PYTHONHOME", saved, 1); else unsetenv("PYTHONHOME");
-        free(saved);
-        /* the site-packages the FMU was built with (or FLEXARM_PYTHON's virtual environment) */
-        snprintf(code, sizeof code, "import site, sys\nfor d in [");
-        for (k = 0; use_recorded && k < m->n_site; k++) {
-            strncat(code, "'", sizeof code - strlen(code) - 1);
-            append_hex(code, sizeof code - 64, m->py_site[k]);
-            strncat(code, "',", sizeof code - strlen(code) - 1);
-        }
-        if (site[0]) {
-            strncat(code, "'", sizeof code - strlen(code) - 1);
-            append_hex(code, sizeof code - 64, site);
-            strncat(code, "',", sizeof code - strlen(code) - 1);
-        }
-        strncat(code, "]:\n    site.addsitedir(bytes.fromhex(d).decode())\n"
-                      "if not getattr(sys, 'argv', None):\n    sys.argv = ['']\n",
-                sizeof code - strlen(code) - 1);
-        run(code, NULL);
-        save(); /* release the GIL: pythonfmu takes it with PyGILState_Ensure, from any thread */
-    }
-    ready = 1;
-done:
-    pthread_mutex_unlock(&g_lock);
-    return ready;
-}
-
 static int load_inner(char *err, size_t errn) {
-    Dl_info info;
-    char dir[PATH_MAX], path[PATH_MAX + 32], *slash;
+    char path[PATH_MAX + 32];
     void *h;
     int ok = 0;
     pthread_mutex_lock(&g_lock);
     if (inner.handle) { pthread_mutex_unlock(&g_lock); return 1; }
-    if (!dladdr((void *)&load_inner, &info) || !info.dli_fname) {
+    if (!flx_beside_this_library(INNER_LIBRARY, path, sizeof path)) {
         snprintf(err, errn, "cannot locate this FMU's binary");
         goto done;
     }
-    snprintf(dir, sizeof dir, "%s", info.dli_fname);
-    if ((slash = strrchr(dir, '/'))) *slash = 0; else snprintf(dir, sizeof dir, ".");
-    snprintf(path, sizeof path, "%s/%s", dir, INNER_LIBRARY);
     h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (!h) { snprintf(err, errn, "cannot load %s: %s", path, dlerror()); goto done; }
 #define SYM(field, name)                                                            \
@@ -745,7 +501,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                   (int)fmuType);
         return NULL;
     }
-    resources = resources_path(fmuResourceLocation);
+    resources = flx_resources_path(fmuResourceLocation, 0);
     if (!resources) {
         early_log(functions, instanceName, "fmi2Instantiate: fmuResourceLocation '%s' is not a local folder",
                   fmuResourceLocation ? fmuResourceLocation : "(NULL)");
@@ -759,13 +515,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         free(resources);
         return NULL;
     }
-    if (!ensure_python(m, err, sizeof err) || !load_inner(err, sizeof err)) {
+    if (!flx_ensure_python(&m->python, err, sizeof err) || !load_inner(err, sizeof err)) {
         early_log(functions, instanceName, "fmi2Instantiate: %s", err);
         free(resources);
         return NULL;
     }
     I = calloc(1, sizeof *I);
-    if (!I || !(I->name = dup_str(instanceName))) { free(I); free(resources); return NULL; }
+    if (!I || !(I->name = flx_dup(instanceName))) { free(I); free(resources); return NULL; }
     I->model = m;
     I->host = *functions;
     I->logging_on = loggingOn != fmi2False;
@@ -879,7 +635,7 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
     free(I->categories);
     I->categories = nCategories ? calloc(nCategories, sizeof *I->categories) : NULL;
     I->n_categories = I->categories ? nCategories : 0;
-    for (k = 0; k < I->n_categories; k++) I->categories[k] = dup_str(categories[k]);
+    for (k = 0; k < I->n_categories; k++) I->categories[k] = flx_dup(categories[k]);
     I->logging_on = loggingOn != fmi2False;
     return fmi2OK; /* pythonfmu keeps logging everything to us; the filter is here */
 }
@@ -1195,7 +951,7 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
     u = (uint32_t)S->time_known; memcpy(o, &u, 4); o += 4;
     memcpy(o, &S->time, 8); o += 8;
     len = n; memcpy(o, &len, 8); o += 8;
-    u = crc32(payload, n); memcpy(o, &u, 4); o += 4;
+    u = flx_crc32(payload, n); memcpy(o, &u, 4); o += 4;
     memcpy(o, payload, n);
     free(payload);
     return fmi2OK;
@@ -1225,7 +981,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     memcpy(&fmi_state, p, 4); memcpy(&known, p + 4, 4); memcpy(&t, p + 8, 8); memcpy(&len, p + 16, 8);
     memcpy(&crc, p + 24, 4);
     p += 28;
-    if (len != size - header_size(I->model) || len > MAX_STATE_BYTES || crc32(p, (size_t)len) != crc ||
+    if (len != size - header_size(I->model) || len > MAX_STATE_BYTES || flx_crc32(p, (size_t)len) != crc ||
         !(fmi_state == ST_INSTANTIATED || fmi_state == ST_INIT || fmi_state == ST_STEP ||
           fmi_state == ST_TERMINATED) || known > 1 || (known && !isfinite(t))) {
         guard_log(I, fmi2Error, "%s: the serialized state is damaged (length, checksum or header)", fn_);
