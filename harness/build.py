@@ -7,11 +7,11 @@ whose slave modules share a name silently share code in one process
 the FMU's ``resources/``; the FMU needs numpy, scipy and numba in a Python 3.
 
 On Linux the FMU's binary is then the FMI guard of :mod:`harness.engine.native`, with
-pythonfmu's export library beside it as ``pythonfmu-export.so``, and
-``resources/flexarm_runtime.txt`` says what the guard needs: the model
-description's variables and the Python environment the FMU was built from
-(interpreter, libpython, site-packages), which the guard loads in a host that
-has no Python of its own. Without a C compiler the FMU keeps pythonfmu's binary,
+pythonfmu's export library beside it as ``pythonfmu-export.so`` (FMI 3.0: pythonfmu3's,
+``pythonfmu3-export.so``), and ``resources/flexarm_runtime.txt`` says what the guard needs:
+the Python environment the FMU was built from (interpreter, libpython, site-packages), which
+the guard loads in a host that has no Python of its own, and (FMI 2.0) the model
+description's variables. Without a C compiler the FMU keeps pythonfmu's binary,
 and the build says so (:class:`GuardMissingWarning`).
 """
 from __future__ import annotations
@@ -137,8 +137,9 @@ def python_environment() -> dict:
 
 
 def runtime_description(model_description_xml: bytes) -> str:
-    """``resources/flexarm_runtime.txt`` for a model description: GUID, the build's Python,
-    and every variable (value reference, type, causality, variability, name), tab-separated."""
+    """``resources/flexarm_runtime.txt`` for a model description: GUID (FMI 3.0: the
+    instantiation token), the build's Python, and (FMI 2.0, whose guard checks every argument)
+    every variable (value reference, type, causality, variability, name), tab-separated."""
     from fmpy import read_model_description
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -149,6 +150,8 @@ def runtime_description(model_description_xml: bytes) -> str:
     lines = ["flexarm-runtime\t1", f"guid\t{md.guid}", f"python\texecutable\t{env['executable']}",
              f"python\tlibpython\t{env['libpython']}", f"python\thome\t{env['home']}"]
     lines += [f"python\tsite\t{d}" for d in env["site"]]
+    if not str(md.fmiVersion).startswith("2"):
+        return "\n".join(lines) + "\n"
     for v in md.modelVariables:
         kind = {"Real": "R", "Integer": "I", "Enumeration": "I", "Boolean": "B", "String": "S"}[v.type]
         lines.append(f"var\t{v.valueReference}\t{kind}\t{v.causality or 'local'}\t"
@@ -259,7 +262,11 @@ def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -
     else:
         from harness.engine.fmi3_binary import install_fmi3_binary
 
-        install_fmi3_binary(dest)  # the FMI 3.0 guard, before pythonfmu3's library rebuilt to pass startTime on
+        with zipfile.ZipFile(dest) as z:
+            runtime = runtime_description(z.read("modelDescription.xml"))
+        # the FMI 3.0 guard, before pythonfmu3's library rebuilt to pass startTime on, and what the
+        # guard needs to load Python in a host without it
+        install_fmi3_binary(dest, extra={"resources/flexarm_runtime.txt": runtime})
     return dest
 
 

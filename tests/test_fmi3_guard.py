@@ -29,11 +29,17 @@ def test_the_forwarding_functions_are_generated_from_the_header():
         "run python harness/engine/native/gen_fmi3_forward.py"
 
 
-def test_the_binary_is_the_guard_with_pythonfmu3s_library_beside_it(fmi3_fuzz_targets):
+def test_the_binary_is_the_guard_with_pythonfmu3s_library_and_the_runtime_file(fmi3_fuzz_targets):
     d = fmi3_fuzz_targets["plant"][0]
     binaries = d / "binaries" / "x86_64-linux"
     assert sorted(p.name for p in binaries.iterdir()) == ["FlexibleArm.so", "pythonfmu3-export.so"]
     assert b"pythonfmu3-export.so" in (binaries / "FlexibleArm.so").read_bytes()
+    # what the guard needs to load Python in a host without it, and the token it checks
+    from xml.etree import ElementTree
+
+    token = ElementTree.parse(d / "modelDescription.xml").getroot().get("instantiationToken")
+    runtime = (d / "resources" / "flexarm_runtime.txt").read_text().splitlines()
+    assert f"guid\t{token}" in runtime and "python\tlibpython\t" in "\n".join(runtime), runtime
 
 
 def test_misuse_fuzz_neither_crashes_nor_hangs(fmi3_fuzz_targets):

@@ -178,3 +178,71 @@ def test_libcosim_runs_the_interface_system_at_a_coarse_step(tmp_path):
     for c in ("plant.theta[1]", "plant.phi[1,1]", "plant.x_tip[2]", "plant.W_if_ref", "plant.W_in"):
         scale = max(1e-12, float(np.max(np.abs(b[c]))))
         assert np.max(np.abs(a[c] - b[c])) <= 1e-9 * scale, c
+
+
+def _fmi3_native_run(folder, exe, steps, h, start, inputs, watch, probe=False):
+    """Run the FMI 3.0 twin extracted in ``folder`` in the C host ``exe`` (a child process with a clean
+    environment: no LD_PRELOAD, no PYTHONPATH, no virtual environment); ``(completed process, rows)``."""
+    from xml.etree import ElementTree
+
+    root = ElementTree.parse(folder / "modelDescription.xml").getroot()
+    vr = {v.get("name"): v.get("valueReference") for v in root.find("ModelVariables")}
+    ident = root.find("CoSimulation").get("modelIdentifier")
+    args = [str(exe), str(folder / "binaries" / "x86_64-linux" / f"{ident}.so"), root.get("instantiationToken"),
+            str(folder / "resources"), str(steps), repr(h)]
+    for option, values in (("--set", start), ("--input", inputs)):
+        for name, v in values.items():
+            args += [option, vr[name], ",".join(repr(float(x)) for x in np.ravel(v))]
+    for name, n in watch.items():
+        args += ["--get", vr[name], str(n)]
+    if probe:
+        args.append("--probe")
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("PYTHON", "LD_", "VIRTUAL_ENV", "CONDA", "FLEXARM_PYTHON"))}
+    res = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120, cwd=folder)
+    rows = [line for line in res.stdout.split() if not line.startswith("probe,")]
+    return res, np.array([[float(x) for x in line.split(",")] for line in rows])
+
+
+FMI3_START = {"phi0": [0.05, 0, 0, 0, 0, 0, -0.03, 0], "dtheta0": [0.4, 0.0], "c": [0.15, 0.0]}
+FMI3_INPUTS = {"tau": [0.3, -0.1], "F_tip_y": [0.1]}
+FMI3_WATCH = {"time": 1, "theta": 2, "phi": 8, "dphi": 8, "x_tip": 2, "E_kin": 1, "E_el": 1, "W_in": 1,
+              "W_damp": 1, "W_fric": 1}
+
+
+def test_native_c_host_runs_the_fmi3_twin_as_fmpy_does(fmi3_fuzz_targets, tmp_path):
+    """A C host that dlopens the FMI 3.0 plant's binary with RTLD_LOCAL, in a process without
+    Python, LD_PRELOAD or PYTHONPATH: the guard loads the Python the FMU was built with, and the
+    trajectory (inputs set at every step) matches fmpy's to 1e-12."""
+    from fmpy.fmi3 import FMU3Slave
+    from xml.etree import ElementTree
+
+    from harness.engine.native import compile_c
+
+    folder = fmi3_fuzz_targets["plant"][0]
+    exe = compile_c([HERE / "native_host" / "fmi3_host.c"], tmp_path / "fmi3_host")
+    steps, h = 50, 1e-3
+    res, native = _fmi3_native_run(folder, exe, steps, h, FMI3_START, FMI3_INPUTS, FMI3_WATCH)
+    assert res.returncode == 0, res.stderr[-3000:]
+    root = ElementTree.parse(folder / "modelDescription.xml").getroot()
+    vr = {v.get("name"): int(v.get("valueReference")) for v in root.find("ModelVariables")}
+    fmu = FMU3Slave(guid=root.get("instantiationToken"), unzipDirectory=str(folder), modelIdentifier="FlexibleArm",
+                    instanceName="fmpy")
+    fmu.instantiate()
+    try:
+        fmu.enterInitializationMode(startTime=0.0, stopTime=steps * h)
+        fmu.setFloat64([vr[n] for n in FMI3_START], [float(x) for v in FMI3_START.values() for x in v])
+        fmu.exitInitializationMode()
+        watch = ([vr[n] for n in FMI3_WATCH], sum(FMI3_WATCH.values()))
+        rows = [[0.0] + list(fmu.getFloat64(watch[0], nValues=watch[1]))]
+        for k in range(steps):
+            fmu.setFloat64([vr[n] for n in FMI3_INPUTS], [float(x) for v in FMI3_INPUTS.values() for x in v])
+            fmu.doStep(currentCommunicationPoint=k * h, communicationStepSize=h)
+            rows.append([(k + 1) * h] + list(fmu.getFloat64(watch[0], nValues=watch[1])))
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+    python = np.array(rows)
+    assert native.shape == python.shape == (steps + 1, 1 + sum(FMI3_WATCH.values()))
+    assert np.ptp(native[:, 2]) > 1e-3 and abs(native[-1, -3]) > 1e-6  # theta[1] moved, the inputs did work
+    np.testing.assert_allclose(native, python, rtol=1e-12, atol=1e-15)

@@ -212,13 +212,14 @@ def fmi3_library() -> Path:
 INNER_LIBRARY = "pythonfmu3-export.so"
 
 
-def install_fmi3_binary(fmu: Path) -> bool:
+def install_fmi3_binary(fmu: Path, extra: dict | None = None) -> bool:
     """Make :func:`fmi3_library`, behind the FMI 3.0 guard, the binary of the pythonfmu3 FMU ``fmu``
-    (rewritten in place).
+    (rewritten in place), and add the files ``extra`` (``{name in the FMU: text}``; the build puts
+    the guard's ``resources/flexarm_runtime.txt`` there).
 
     Returns False, with a :class:`Fmi3BinaryWarning`, when the library cannot be built: the FMU then
-    keeps pythonfmu3's binary. Without a C compiler for the guard (also a warning), the library
-    alone is the binary."""
+    keeps pythonfmu3's binary (and gets no ``extra`` files). Without a C compiler for the guard
+    (also a warning), the library alone is the binary."""
     from harness.engine import native
     from harness.engine.native import CompilerNotFound
 
@@ -245,8 +246,10 @@ def install_fmi3_binary(fmu: Path) -> bool:
             return False
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
             for info in src.infolist():
-                if info.filename != binary:
+                if info.filename != binary and info.filename not in (extra or {}):
                     dst.writestr(info, src.read(info))
+            for name, text in (extra or {}).items():
+                dst.writestr(name, text)
             if guard is None:
                 dst.write(library, binary)
             else:

@@ -5,6 +5,15 @@
  * FMU's binary. It exports every fmi3 function and forwards each call unchanged, once the handles
  * in it have been checked:
  *
+ * - Python for any host: pythonfmu3's library uses the Python C API of the host process without
+ *   linking libpython. At fmi3InstantiateCoSimulation, in a process without Python, this library
+ *   opens the libpython the FMU was built with (resources/flexarm_runtime.txt; the environment
+ *   variable FLEXARM_PYTHON names another interpreter or libpython) with RTLD_GLOBAL, initializes
+ *   it and adds the recorded site-packages (fmi_runtime.c, shared with the FMI 2.0 guard), and only
+ *   then opens pythonfmu3's library. An instantiation that cannot load Python answers NULL, saying
+ *   why through logMessage. It also checks the instantiationToken against the runtime file's and
+ *   takes resourcePath as a plain path (or a file: URI). fmi3InstantiateModelExchange and
+ *   fmi3InstantiateScheduledExecution answer NULL (co-simulation only).
  * - Instances: every instance an fmi3Instantiate* function returns is kept in a registry. A call
  *   with a handle that is not a live instance (freed, NULL, foreign or garbage) answers fmi3Error
  *   and never reaches pythonfmu3 (which would dereference it); fmi3FreeInstance of one is ignored.
@@ -29,42 +38,103 @@
 #include <dlfcn.h>
 #include <limits.h>
 #include <pthread.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi3Functions.h"
+#include "fmi_runtime.h"
 
 #define INNER_LIBRARY "pythonfmu3-export.so"
 
 /* ------------------------------------------------------------------ the wrapped library */
 static pthread_mutex_t g_lock = PTHREAD_MUTEX_INITIALIZER;
-static void *g_inner;          /* its dlopen handle */
-static int g_inner_failed;     /* it could not be loaded (not retried) */
+static void *g_inner;          /* its dlopen handle, once an instantiation has loaded it */
 
-static void load_inner(void) {
-    Dl_info info;
-    char path[PATH_MAX + 32], *slash;
-    if (g_inner || g_inner_failed) return;
-    if (!dladdr((void *)&load_inner, &info) || !info.dli_fname) { g_inner_failed = 1; return; }
-    snprintf(path, sizeof path, "%s", info.dli_fname);
-    if ((slash = strrchr(path, '/'))) slash[1] = 0; else path[0] = 0;
-    strncat(path, INNER_LIBRARY, sizeof path - strlen(path) - 1);
-    g_inner = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+/* Loads the wrapped library (Python must be in the process first). 0 with err if it cannot. */
+static int load_inner(char *err, size_t errn) {
+    char path[PATH_MAX + 32];
+    int ok;
+    pthread_mutex_lock(&g_lock);
     if (!g_inner) {
-        fprintf(stderr, "flexarm FMI 3.0 guard: cannot load %s: %s\n", path, dlerror());
-        g_inner_failed = 1;
+        if (!flx_beside_this_library(INNER_LIBRARY, path, sizeof path))
+            snprintf(err, errn, "cannot locate this FMU's binary");
+        else if (!(g_inner = dlopen(path, RTLD_NOW | RTLD_LOCAL)))
+            snprintf(err, errn, "cannot load %s: %s", path, dlerror());
     }
+    ok = g_inner != NULL;
+    pthread_mutex_unlock(&g_lock);
+    return ok;
 }
 
-/* The wrapped library's function ``name``; NULL if it has none (or could not be loaded). */
+/* The wrapped library's function ``name``; NULL if it has none (or is not loaded: no instance yet). */
 static void *inner_function(const char *name) {
     void *f = NULL;
     pthread_mutex_lock(&g_lock);
-    load_inner();
     if (g_inner) f = dlsym(g_inner, name);
     pthread_mutex_unlock(&g_lock);
     return f;
+}
+
+/* ------------------------------------------------------------------ the runtime file */
+/* What resources/flexarm_runtime.txt of one extracted FMU says: its instantiation token and the
+ * Python it was built with. Kept until the library is unloaded. */
+typedef struct Model {
+    struct Model *next;
+    char *resources;
+    char *token;       /* NULL: the file has none (or there is no file) */
+    FlxPython python;
+} Model;
+
+static Model *g_models;
+
+/* The Model of the resources folder ``resources``; NULL with err (out of memory). A missing runtime
+ * file is no error here: a Python host needs none (its interpreter is used), and a host without
+ * Python is told what is missing by flx_ensure_python(). */
+static Model *model_for(const char *resources, char *err, size_t errn) {
+    char path[PATH_MAX + 64], *text, *line, *next, *f[4], ignored[256];
+    Model *m;
+    pthread_mutex_lock(&g_lock);
+    for (m = g_models; m && strcmp(m->resources, resources); m = m->next) {}
+    if (!m && (m = calloc(1, sizeof *m)) != NULL) {
+        if (!(m->resources = flx_dup(resources))) {
+            free(m);
+            m = NULL;
+        } else {
+            snprintf(path, sizeof path, "%s/%s", resources, FLX_RUNTIME_FILE);
+            if ((text = flx_read_text(path, ignored, sizeof ignored)) != NULL) {
+                for (line = text; *line; line = next) {
+                    int n;
+                    if ((next = strchr(line, '\n'))) *next++ = 0; else next = line + strlen(line);
+                    n = flx_fields(line, f, 4);
+                    if (!flx_python_line(&m->python, f, n) && n == 2 && !strcmp(f[0], "guid")) {
+                        free(m->token);
+                        m->token = flx_dup(f[1]);
+                    }
+                }
+                free(text);
+            }
+            m->next = g_models;
+            g_models = m;
+        }
+    }
+    pthread_mutex_unlock(&g_lock);
+    if (!m) snprintf(err, errn, "out of memory");
+    return m;
+}
+
+/* ------------------------------------------------------------------ logging */
+/* A message through the host's logMessage callback (the text is never a format). */
+static void log_to(fmi3LogMessageCallback logMessage, fmi3InstanceEnvironment env, fmi3Status status,
+                   const char *fmt, ...) {
+    char text[2048];
+    va_list ap;
+    if (!logMessage) return;
+    va_start(ap, fmt);
+    vsnprintf(text, sizeof text, fmt, ap);
+    va_end(ap);
+    logMessage(env, status, status >= fmi3Error ? "logStatusError" : "logStatusWarning", text);
 }
 
 /* ------------------------------------------------------------------ registries */
@@ -166,6 +236,87 @@ static fmi3Status after(fmi3Instance instance, fmi3Status status) {
 }
 
 #include "fmi3_guard_forward.h"
+
+/* ------------------------------------------------------------------ version and instantiation */
+FMI3_Export const char *fmi3GetVersion(void) { return fmi3Version; }
+
+FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
+                                                     fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
+                                                     fmi3Boolean eventModeUsed, fmi3Boolean earlyReturnAllowed,
+                                                     const fmi3ValueReference requiredIntermediateVariables[],
+                                                     size_t nRequiredIntermediateVariables,
+                                                     fmi3InstanceEnvironment instanceEnvironment,
+                                                     fmi3LogMessageCallback logMessage,
+                                                     fmi3IntermediateUpdateCallback intermediateUpdate) {
+    fmi3InstantiateCoSimulationTYPE *f;
+    char err[2048] = "", *resources;
+    fmi3Instance made;
+    Model *m;
+    const char *fn = "fmi3InstantiateCoSimulation";
+    if (!instanceName || !*instanceName) {
+        log_to(logMessage, instanceEnvironment, fmi3Error, "%s: instanceName is empty", fn);
+        return NULL;
+    }
+    if (!instantiationToken) {
+        log_to(logMessage, instanceEnvironment, fmi3Error, "%s: instantiationToken is NULL", fn);
+        return NULL;
+    }
+    if (!(resources = flx_resources_path(resourcePath, 1))) {
+        log_to(logMessage, instanceEnvironment, fmi3Error, "%s: resourcePath '%s' is not a local folder", fn,
+               resourcePath ? resourcePath : "(NULL)");
+        return NULL;
+    }
+    if (!(m = model_for(resources, err, sizeof err))) {
+        log_to(logMessage, instanceEnvironment, fmi3Error, "%s: %s", fn, err);
+        free(resources);
+        return NULL;
+    }
+    if (m->token && strcmp(instantiationToken, m->token)) {
+        log_to(logMessage, instanceEnvironment, fmi3Error, "%s: instantiationToken '%s' is not this FMU's (%s)", fn,
+               instantiationToken, m->token);
+        free(resources);
+        return NULL;
+    }
+    /* Python in the process before pythonfmu3's library, whose Py* symbols it resolves */
+    if (!flx_ensure_python(&m->python, err, sizeof err) || !load_inner(err, sizeof err)) {
+        log_to(logMessage, instanceEnvironment, fmi3Error, "%s: %s", fn, err);
+        free(resources);
+        return NULL;
+    }
+    f = (fmi3InstantiateCoSimulationTYPE *)inner_function(fn);
+    made = f ? f(instanceName, instantiationToken, resources, visible, loggingOn, eventModeUsed, earlyReturnAllowed,
+                 requiredIntermediateVariables, nRequiredIntermediateVariables, instanceEnvironment, logMessage,
+                 intermediateUpdate)
+             : NULL;
+    free(resources);
+    if (made) register_instance(made, 1);
+    return made;
+}
+
+FMI3_Export fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
+                                                      fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
+                                                      fmi3InstanceEnvironment instanceEnvironment,
+                                                      fmi3LogMessageCallback logMessage) {
+    (void)instanceName; (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
+    log_to(logMessage, instanceEnvironment, fmi3Error,
+           "fmi3InstantiateModelExchange: this FMU supports co-simulation only (fmi3InstantiateCoSimulation)");
+    return NULL;
+}
+
+FMI3_Export fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String instantiationToken,
+                                                           fmi3String resourcePath, fmi3Boolean visible,
+                                                           fmi3Boolean loggingOn,
+                                                           fmi3InstanceEnvironment instanceEnvironment,
+                                                           fmi3LogMessageCallback logMessage,
+                                                           fmi3ClockUpdateCallback clockUpdate,
+                                                           fmi3LockPreemptionCallback lockPreemption,
+                                                           fmi3UnlockPreemptionCallback unlockPreemption) {
+    (void)instanceName; (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
+    (void)clockUpdate; (void)lockPreemption; (void)unlockPreemption;
+    log_to(logMessage, instanceEnvironment, fmi3Error,
+           "fmi3InstantiateScheduledExecution: this FMU supports co-simulation only (fmi3InstantiateCoSimulation)");
+    return NULL;
+}
 
 /* ------------------------------------------------------------------ instances */
 FMI3_Export void fmi3FreeInstance(fmi3Instance instance) {
