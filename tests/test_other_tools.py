@@ -180,9 +180,10 @@ def test_libcosim_runs_the_interface_system_at_a_coarse_step(tmp_path):
         assert np.max(np.abs(a[c] - b[c])) <= 1e-9 * scale, c
 
 
-def _fmi3_native_run(folder, exe, steps, h, start, inputs, watch, probe=False):
+def _fmi3_native_run(folder, exe, steps, h, start, inputs, watch, probe=False, env_extra=None):
     """Run the FMI 3.0 twin extracted in ``folder`` in the C host ``exe`` (a child process with a clean
-    environment: no LD_PRELOAD, no PYTHONPATH, no virtual environment); ``(completed process, rows)``."""
+    environment: no LD_PRELOAD, no PYTHONPATH, no virtual environment, plus ``env_extra``);
+    ``(completed process, rows)``."""
     from xml.etree import ElementTree
 
     root = ElementTree.parse(folder / "modelDescription.xml").getroot()
@@ -199,6 +200,7 @@ def _fmi3_native_run(folder, exe, steps, h, start, inputs, watch, probe=False):
         args.append("--probe")
     env = {k: v for k, v in os.environ.items()
            if not k.startswith(("PYTHON", "LD_", "VIRTUAL_ENV", "CONDA", "FLEXARM_PYTHON"))}
+    env.update(env_extra or {})
     res = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120, cwd=folder)
     rows = [line for line in res.stdout.split() if not line.startswith("probe,")]
     return res, np.array([[float(x) for x in line.split(",")] for line in rows])
@@ -213,7 +215,8 @@ FMI3_WATCH = {"time": 1, "theta": 2, "phi": 8, "dphi": 8, "x_tip": 2, "E_kin": 1
 def test_native_c_host_runs_the_fmi3_twin_as_fmpy_does(fmi3_fuzz_targets, tmp_path):
     """A C host that dlopens the FMI 3.0 plant's binary with RTLD_LOCAL, in a process without
     Python, LD_PRELOAD or PYTHONPATH: the guard loads the Python the FMU was built with, and the
-    trajectory (inputs set at every step) matches fmpy's to 1e-12."""
+    trajectory (inputs set at every step) matches fmpy's to 1e-12. A Python that cannot be loaded
+    makes fmi3InstantiateCoSimulation answer NULL, saying why through logMessage."""
     from fmpy.fmi3 import FMU3Slave
     from xml.etree import ElementTree
 
@@ -222,6 +225,10 @@ def test_native_c_host_runs_the_fmi3_twin_as_fmpy_does(fmi3_fuzz_targets, tmp_pa
     folder = fmi3_fuzz_targets["plant"][0]
     exe = compile_c([HERE / "native_host" / "fmi3_host.c"], tmp_path / "fmi3_host")
     steps, h = 50, 1e-3
+    res, _ = _fmi3_native_run(folder, exe, 2, h, {}, {}, {"time": 1},
+                              env_extra={"FLEXARM_PYTHON": "/nonexistent/bin/python3"})
+    assert res.returncode == 1 and "fmi3InstantiateCoSimulation failed" in res.stderr, res.stderr
+    assert "fmi3InstantiateCoSimulation: FLEXARM_PYTHON=/nonexistent/bin/python3" in res.stderr, res.stderr
     res, native = _fmi3_native_run(folder, exe, steps, h, FMI3_START, FMI3_INPUTS, FMI3_WATCH)
     assert res.returncode == 0, res.stderr[-3000:]
     root = ElementTree.parse(folder / "modelDescription.xml").getroot()

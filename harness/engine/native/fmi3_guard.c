@@ -14,6 +14,12 @@
  *   why through logMessage. It also checks the instantiationToken against the runtime file's and
  *   takes resourcePath as a plain path (or a file: URI). fmi3InstantiateModelExchange and
  *   fmi3InstantiateScheduledExecution answer NULL (co-simulation only).
+ * - No invalid memory access at process exit: pythonfmu3 0.3.4, like pythonfmu 0.7.0, keeps its
+ *   interpreter guard in a static std::shared_ptr that its __attribute__((destructor)) resets after
+ *   the C++ static destructors have freed it (valgrind: invalid reads in finalizePythonInterpreter
+ *   at exit). This library resets that pointer itself right after each instantiation, while it is
+ *   alive; as Python is always initialized before (by the host or by this library), the guard owns
+ *   no interpreter and resetting it finalizes nothing.
  * - Instances: every instance an fmi3Instantiate* function returns is kept in a registry. A call
  *   with a handle that is not a live instance (freed, NULL, foreign or garbage) answers fmi3Error
  *   and never reaches pythonfmu3 (which would dereference it); fmi3FreeInstance of one is ignored.
@@ -50,6 +56,7 @@
 
 /* ------------------------------------------------------------------ the wrapped library */
 static pthread_mutex_t g_lock = PTHREAD_MUTEX_INITIALIZER;
+static pthread_mutex_t g_create = PTHREAD_MUTEX_INITIALIZER;  /* pythonfmu3's instantiation */
 static void *g_inner;          /* its dlopen handle, once an instantiation has loaded it */
 
 /* Loads the wrapped library (Python must be in the process first). 0 with err if it cannot. */
@@ -249,6 +256,7 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fm
                                                      fmi3LogMessageCallback logMessage,
                                                      fmi3IntermediateUpdateCallback intermediateUpdate) {
     fmi3InstantiateCoSimulationTYPE *f;
+    void (*finalize)(void);
     char err[2048] = "", *resources;
     fmi3Instance made;
     Model *m;
@@ -284,10 +292,15 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fm
         return NULL;
     }
     f = (fmi3InstantiateCoSimulationTYPE *)inner_function(fn);
+    finalize = (void (*)(void))inner_function("finalizePythonInterpreter");
+    pthread_mutex_lock(&g_create);
     made = f ? f(instanceName, instantiationToken, resources, visible, loggingOn, eventModeUsed, earlyReturnAllowed,
                  requiredIntermediateVariables, nRequiredIntermediateVariables, instanceEnvironment, logMessage,
                  intermediateUpdate)
              : NULL;
+    /* pythonfmu3's interpreter guard: reset it now, while it is alive (see the top of this file) */
+    if (finalize) finalize();
+    pthread_mutex_unlock(&g_create);
     free(resources);
     if (made) register_instance(made, 1);
     return made;
