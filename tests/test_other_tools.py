@@ -214,8 +214,9 @@ FMI3_WATCH = {"time": 1, "theta": 2, "phi": 8, "dphi": 8, "x_tip": 2, "E_kin": 1
 
 def test_native_c_host_runs_the_fmi3_twin_as_fmpy_does(fmi3_fuzz_targets, tmp_path):
     """A C host that dlopens the FMI 3.0 plant's binary with RTLD_LOCAL, in a process without
-    Python, LD_PRELOAD or PYTHONPATH: the guard loads the Python the FMU was built with, and the
-    trajectory (inputs set at every step) matches fmpy's to 1e-12. A Python that cannot be loaded
+    Python, LD_PRELOAD or PYTHONPATH: the guard loads the Python the FMU was built with, the
+    trajectory (inputs set at every step) matches fmpy's to 1e-12, calls made in the wrong state
+    are refused with fmi3Error, and freeing the instance twice is harmless. A Python that cannot be loaded
     makes fmi3InstantiateCoSimulation answer NULL, saying why through logMessage."""
     from fmpy.fmi3 import FMU3Slave
     from xml.etree import ElementTree
@@ -229,8 +230,14 @@ def test_native_c_host_runs_the_fmi3_twin_as_fmpy_does(fmi3_fuzz_targets, tmp_pa
                               env_extra={"FLEXARM_PYTHON": "/nonexistent/bin/python3"})
     assert res.returncode == 1 and "fmi3InstantiateCoSimulation failed" in res.stderr, res.stderr
     assert "fmi3InstantiateCoSimulation: FLEXARM_PYTHON=/nonexistent/bin/python3" in res.stderr, res.stderr
-    res, native = _fmi3_native_run(folder, exe, steps, h, FMI3_START, FMI3_INPUTS, FMI3_WATCH)
+    res, native = _fmi3_native_run(folder, exe, steps, h, FMI3_START, FMI3_INPUTS, FMI3_WATCH, probe=True)
     assert res.returncode == 0, res.stderr[-3000:]
+    probe = [int(x) for x in next(ln for ln in res.stdout.split() if ln.startswith("probe,")).split(",")[1:]]
+    assert probe == [3, 3, 3, 3], (probe, res.stderr)  # fmi3Error each (the state machine), and the run went on
+    for text in ("fmi3DoStep is not allowed in instantiated", "fmi3ExitInitializationMode is not allowed in instantiated",
+                 "fmi3EnterInitializationMode is not allowed in initialization mode",
+                 "fmi3SetFloat64 is not allowed in terminated"):
+        assert text in res.stderr, res.stderr
     root = ElementTree.parse(folder / "modelDescription.xml").getroot()
     vr = {v.get("name"): int(v.get("valueReference")) for v in root.find("ModelVariables")}
     fmu = FMU3Slave(guid=root.get("instantiationToken"), unzipDirectory=str(folder), modelIdentifier="FlexibleArm",

@@ -27,10 +27,11 @@ FMI 3.0 guard (``native/fmi3_guard.c``, see below):
   that a ``None`` from a getter is an fmi3Error here (with pythonfmu3's own binary it would not be).
 
 The FMU's binary is the guard, which a host loads; it carries the library beside it as
-``binaries/<platform>/pythonfmu3-export.so`` and forwards every call to it once the call's instance
-and FMU state handles have been checked (a freed or garbage handle answers fmi3Error instead of
-ending the host process). Without a C compiler for the guard, the library itself is the binary
-and the build says so (:class:`Fmi3BinaryWarning`).
+``binaries/<platform>/pythonfmu3-export.so``, loads Python in a host without it, and forwards a
+call to the library only once the FMI 3.0 state machine allows it and its instance and FMU state
+handles have been checked (a call out of order, or with a freed or garbage handle, answers
+fmi3Error instead of reaching the library; see ``native/fmi3_guard.c``). Without a C compiler for
+the guard, the library itself is the binary and the build says so (:class:`Fmi3BinaryWarning`).
 
 The library is compiled with a C++ compiler (``FLEXARM_CXX``, else ``c++``, ``g++`` or ``clang++``
 on the PATH, else ``zig c++`` from the ``ziglang`` package) once per source, compiler and Python,
