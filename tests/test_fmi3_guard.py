@@ -326,3 +326,68 @@ def test_calls_out_of_order_are_refused_before_pythonfmu3(fmi3_fuzz_targets):
             assert any(text in m for m in messages), (label, messages)
     assert calls["time value"][0] == pytest.approx(3e-3)  # the step after the deserialized state (t = 2 ms) ran
     assert not any("doStep refused" in m for m in result["log"]), result["log"]  # the slave never saw a refused step
+
+
+_REUSE_HOST = textwrap.dedent(r"""
+    import ctypes, json, sys
+    from ctypes import CFUNCTYPE, POINTER, byref, c_bool, c_char_p, c_double, c_int, c_size_t, c_void_p
+    from xml.etree import ElementTree
+    d = sys.argv[1]
+    root = ElementTree.parse(d + "/modelDescription.xml").getroot()
+    lib = ctypes.CDLL(d + "/binaries/x86_64-linux/" + root.find("CoSimulation").get("modelIdentifier") + ".so")
+    LOGGER = CFUNCTYPE(None, c_void_p, c_int, c_char_p, c_char_p)
+    logger = LOGGER(lambda *a: None)
+    P = c_void_p
+    lib.fmi3InstantiateCoSimulation.restype = P
+    lib.fmi3InstantiateCoSimulation.argtypes = [c_char_p, c_char_p, c_char_p, c_bool, c_bool, c_bool, c_bool, P,
+                                                c_size_t, P, LOGGER, P]
+    lib.fmi3FreeInstance.argtypes = lib.fmi3Terminate.argtypes = lib.fmi3ExitInitializationMode.argtypes = [P]
+    lib.fmi3EnterInitializationMode.argtypes = [P, c_bool, c_double, c_double, c_bool, c_double]
+    lib.fmi3DoStep.argtypes = [P, c_double, c_double, c_bool, P, P, P, P]
+    lib.fmi3GetFMUState.argtypes = lib.fmi3FreeFMUState.argtypes = [P, POINTER(c_void_p)]
+    lib.fmi3SetFMUState.argtypes = [P, P]
+    flags, last = (c_bool * 3)(), c_double()
+    step = lambda inst, t: lib.fmi3DoStep(inst, t, 1e-3, True, byref(flags, 0), byref(flags, 1), byref(flags, 2),
+                                          byref(last))
+    new = lambda: lib.fmi3InstantiateCoSimulation(b"i", root.get("instantiationToken").encode(),
+                                                  (d + "/resources").encode(), False, False, False, False, None, 0,
+                                                  None, logger, None)
+    out = {"instances": [], "states": [], "stale_steps": [], "stale_states": []}
+    for k in range(4):  # a new instance after each free: its handle must never be a freed one's
+        a = new()
+        lib.fmi3EnterInitializationMode(a, False, 0.0, 0.0, False, 0.0)
+        lib.fmi3ExitInitializationMode(a)
+        s1 = c_void_p()
+        lib.fmi3GetFMUState(a, byref(s1))
+        stale_state = s1.value
+        lib.fmi3FreeFMUState(a, byref(s1))
+        s2 = c_void_p()
+        lib.fmi3GetFMUState(a, byref(s2))
+        out["states"].append([stale_state, s2.value])
+        out["stale_states"].append(lib.fmi3SetFMUState(a, stale_state))  # the freed state, not s2
+        lib.fmi3FreeInstance(a)
+        b = new()
+        out["instances"].append([a, b])
+        out["stale_steps"].append(step(a, 0.0))  # the freed instance, not b (which is not initialized)
+        lib.fmi3FreeInstance(a)                   # ignored: b lives on
+        lib.fmi3EnterInitializationMode(b, False, 0.0, 0.0, False, 0.0)
+        lib.fmi3ExitInitializationMode(b)
+        out.setdefault("new_steps", []).append(step(b, 0.0))
+        lib.fmi3FreeInstance(b)
+    print(json.dumps(out))
+""")
+
+
+def test_a_freed_handle_never_reaches_a_newer_instance_or_state(fmi3_fuzz_targets):
+    """Instance and FMU state handles are the guard's and never repeat in a process: a freed
+    instance's handle answers fmi3Error (fmi3FreeInstance of it is ignored) even when pythonfmu3
+    reuses the memory for the next instance, and a freed FMU state's handle is refused even when
+    the next state takes its place."""
+    run = subprocess.run([sys.executable, "-c", _REUSE_HOST, str(fmi3_fuzz_targets["plant"][0])], capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode == 0, f"the host ended with {run.returncode}: {run.stderr[-2000:]}"
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    assert all(a != b for a, b in out["instances"]) and all(s != t for s, t in out["states"]), out
+    assert len({h for pair in out["instances"] for h in pair}) == 8, out  # no handle twice
+    assert out["stale_steps"] == [3] * 4 and out["stale_states"] == [3] * 4, out
+    assert out["new_steps"] == [0] * 4, out  # freeing the stale handle did not free the new instance

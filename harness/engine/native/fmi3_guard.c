@@ -37,7 +37,9 @@
  * - Handles that cannot crash the host: instances and FMU states are records of this library,
  *   looked up before use. A handle that is no live instance (freed, NULL, foreign or garbage)
  *   answers fmi3Error and never reaches pythonfmu3 (which would dereference it); fmi3FreeInstance
- *   of one is ignored. After fmi3Fatal an instance is unusable: every later call on it answers
+ *   of one is ignored. Handles are numbers this library hands out, never the same twice in a
+ *   process: a freed handle never reaches a newer instance or state, even where pythonfmu3 reuses
+ *   the memory. After fmi3Fatal an instance is unusable: every later call on it answers
  *   fmi3Error, except fmi3FreeInstance.
  * - FMU states: fmi3SetFMUState, fmi3FreeFMUState and the serialization functions answer fmi3Error
  *   for a state this library did not hand out, or freed, or of another FMU. fmi3GetFMUState and
@@ -209,10 +211,20 @@ static State *find_state(fmi3FMUState handle) {
     return S;
 }
 
+/* Handles are numbers, never addresses, and never the same twice in a process: the memory of a
+ * freed instance or state is reused, its handle never is, so a freed handle never names a newer
+ * instance or state. A tag tells instances and states apart; the values are no valid addresses
+ * (not canonical on x86-64 and aarch64), so a host that dereferences one faults at once. */
+#define INSTANCE_TAG 0xF1E3000000000000ull
+#define STATE_TAG 0xF1E5000000000000ull
+static uint64_t g_serial; /* under g_lock */
+
+static void *new_handle(uint64_t tag) { return (void *)(uintptr_t)(tag | (++g_serial << 4)); }
+
 /* Registers a new instance / state (gives it its handle). */
 static void add_instance(Instance *I) {
     pthread_mutex_lock(&g_lock);
-    I->handle = (fmi3Instance)I;
+    I->handle = (fmi3Instance)new_handle(INSTANCE_TAG);
     I->next = g_instances;
     g_instances = I;
     pthread_mutex_unlock(&g_lock);
@@ -220,7 +232,7 @@ static void add_instance(Instance *I) {
 
 static void add_state(State *S) {
     pthread_mutex_lock(&g_lock);
-    S->handle = (fmi3FMUState)S;
+    S->handle = (fmi3FMUState)new_handle(STATE_TAG);
     S->next = g_states;
     g_states = S;
     pthread_mutex_unlock(&g_lock);
