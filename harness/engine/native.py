@@ -3,9 +3,10 @@
 Every flexarm FMU's Linux binary is a guard compiled here. FMI 2.0: ``native/fmi2_guard.c``, in
 front of pythonfmu's export library, loads Python by itself, enforces the FMI 2.0 state machine
 and checks every argument (see the top of that file). FMI 3.0: ``native/fmi3_guard.c``, in front
-of pythonfmu3's export library (:mod:`harness.engine.fmi3_binary`), checks every instance and FMU
-state handle before the call reaches that library. Both compile with ``native/fmi_runtime.c``,
-what they share (loading Python in a host without it, the runtime file). The compiler is, in this order:
+of pythonfmu3's export library (:mod:`harness.engine.fmi3_binary`), loads Python by itself too,
+enforces the FMI 3.0 co-simulation state machine and checks every instance and FMU state handle
+before the call reaches that library. Both compile with ``native/fmi_runtime.c``, what they
+share (loading Python in a host without it, the runtime file). The compiler is, in this order:
 
 1. ``FLEXARM_CC`` (a command, e.g. ``gcc`` or ``zig cc``), if set;
 2. ``zig cc`` from the ``ziglang`` package (a dependency of flexarm), targeting glibc 2.17 so

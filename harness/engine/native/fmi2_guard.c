@@ -11,8 +11,8 @@
  *   with (resources/flexarm_runtime.txt; the environment variable FLEXARM_PYTHON names another
  *   interpreter or libpython) with RTLD_GLOBAL, initializes it without signal handlers, adds
  *   the recorded site-packages, and releases the GIL. The interpreter is never finalized. (This
- *   part, with the runtime file's format and other utilities, is in fmi_runtime.c, which the
- *   FMI 3.0 guard shares.)
+ *   part, with reading the runtime file's Python and other utilities, is in fmi_runtime.c, which
+ *   the FMI 3.0 guard shares.)
  * - The FMI 2.0 state machine, with the state masks of the Modelica Reference-FMUs: a call in
  *   the wrong state returns fmi2Error with a log line and changes nothing.
  * - Arguments checked against the model description (resources/flexarm_runtime.txt): value

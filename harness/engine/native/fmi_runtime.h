@@ -47,7 +47,8 @@ int flx_python_line(FlxPython *py, char **f, int n);
 void flx_python_free(FlxPython *py);
 
 /* Python in this process, ready for the export library (see the top of this file). 1 if it is;
- * else 0 with err saying what is missing. Thread-safe; the work is done once per process. */
+ * else 0 with err saying what is missing. Thread-safe; done once per FMU binary (another FMU's
+ * binary in the same process finds the interpreter the first one started). */
 int flx_ensure_python(const FlxPython *py, char *err, size_t errn);
 
 /* The path of the file ``name`` in the folder of the library this code is linked into. */
