@@ -27,10 +27,11 @@ FMI 3.0 guard (``native/fmi3_guard.c``, see below):
   that a ``None`` from a getter is an fmi3Error here (with pythonfmu3's own binary it would not be).
 
 The FMU's binary is the guard, which a host loads; it carries the library beside it as
-``binaries/<platform>/pythonfmu3-export.so`` and forwards every call to it once the call's instance
-and FMU state handles have been checked (a freed or garbage handle answers fmi3Error instead of
-ending the host process). Without a C compiler for the guard, the library itself is the binary
-and the build says so (:class:`Fmi3BinaryWarning`).
+``binaries/<platform>/pythonfmu3-export.so``, loads Python in a host without it, and forwards a
+call to the library only once the FMI 3.0 state machine allows it and its instance and FMU state
+handles have been checked (a call out of order, or with a freed or garbage handle, answers
+fmi3Error instead of reaching the library; see ``native/fmi3_guard.c``). Without a C compiler for
+the guard, the library itself is the binary and the build says so (:class:`Fmi3BinaryWarning`).
 
 The library is compiled with a C++ compiler (``FLEXARM_CXX``, else ``c++``, ``g++`` or ``clang++``
 on the PATH, else ``zig c++`` from the ``ziglang`` package) once per source, compiler and Python,
@@ -212,13 +213,14 @@ def fmi3_library() -> Path:
 INNER_LIBRARY = "pythonfmu3-export.so"
 
 
-def install_fmi3_binary(fmu: Path) -> bool:
+def install_fmi3_binary(fmu: Path, extra: dict | None = None) -> bool:
     """Make :func:`fmi3_library`, behind the FMI 3.0 guard, the binary of the pythonfmu3 FMU ``fmu``
-    (rewritten in place).
+    (rewritten in place), and add the files ``extra`` (``{name in the FMU: text}``; the build puts
+    the guard's ``resources/flexarm_runtime.txt`` there).
 
     Returns False, with a :class:`Fmi3BinaryWarning`, when the library cannot be built: the FMU then
-    keeps pythonfmu3's binary. Without a C compiler for the guard (also a warning), the library
-    alone is the binary."""
+    keeps pythonfmu3's binary (and gets no ``extra`` files). Without a C compiler for the guard
+    (also a warning), the library alone is the binary."""
     from harness.engine import native
     from harness.engine.native import CompilerNotFound
 
@@ -245,8 +247,10 @@ def install_fmi3_binary(fmu: Path) -> bool:
             return False
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
             for info in src.infolist():
-                if info.filename != binary:
+                if info.filename != binary and info.filename not in (extra or {}):
                     dst.writestr(info, src.read(info))
+            for name, text in (extra or {}).items():
+                dst.writestr(name, text)
             if guard is None:
                 dst.write(library, binary)
             else:
