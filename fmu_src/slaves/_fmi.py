@@ -472,7 +472,7 @@ class ModelSlave:
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self.phase != "step":
             why = ("terminated" if self.phase == "terminated"
-                   else "not initialized (fmi2ExitInitializationMode comes first)")
+                   else "not initialized (initialization mode must be exited first)")
             self.log(f"doStep refused: the instance is {why}", Status.error)
             return False
         if self.failed_message is not None:
