@@ -52,7 +52,8 @@ def test_misuse_fuzz_neither_crashes_nor_hangs(fmi3_fuzz_targets):
     assert result["calls"] > 2 * SEQUENCES_PER_FMU * 25
 
 
-_HOST = textwrap.dedent(r"""
+# What the ctypes hosts below share: the FMU's binary loaded, the signatures of the calls they make
+_HOST_PREAMBLE = textwrap.dedent(r"""
     import ctypes, json, sys
     from ctypes import CFUNCTYPE, POINTER, byref, c_bool, c_char_p, c_double, c_int, c_size_t, c_void_p
     from xml.etree import ElementTree
@@ -74,6 +75,9 @@ _HOST = textwrap.dedent(r"""
     lib.fmi3SetFMUState.argtypes = [P, P]
     lib.fmi3SerializedFMUStateSize.argtypes = [P, P, POINTER(c_size_t)]
     lib.fmi3SetTime.argtypes = [P, c_double]
+""")
+
+_HOST = _HOST_PREAMBLE + textwrap.dedent(r"""
     out = {"version": lib.fmi3GetVersion().decode()}
     h = lib.fmi3InstantiateCoSimulation(b"i", root.get("instantiationToken").encode(), (d + "/resources").encode(),
                                         False, False, False, False, None, 0, None, logger, None)
@@ -328,24 +332,7 @@ def test_calls_out_of_order_are_refused_before_pythonfmu3(fmi3_fuzz_targets):
     assert not any("doStep refused" in m for m in result["log"]), result["log"]  # the slave never saw a refused step
 
 
-_REUSE_HOST = textwrap.dedent(r"""
-    import ctypes, json, sys
-    from ctypes import CFUNCTYPE, POINTER, byref, c_bool, c_char_p, c_double, c_int, c_size_t, c_void_p
-    from xml.etree import ElementTree
-    d = sys.argv[1]
-    root = ElementTree.parse(d + "/modelDescription.xml").getroot()
-    lib = ctypes.CDLL(d + "/binaries/x86_64-linux/" + root.find("CoSimulation").get("modelIdentifier") + ".so")
-    LOGGER = CFUNCTYPE(None, c_void_p, c_int, c_char_p, c_char_p)
-    logger = LOGGER(lambda *a: None)
-    P = c_void_p
-    lib.fmi3InstantiateCoSimulation.restype = P
-    lib.fmi3InstantiateCoSimulation.argtypes = [c_char_p, c_char_p, c_char_p, c_bool, c_bool, c_bool, c_bool, P,
-                                                c_size_t, P, LOGGER, P]
-    lib.fmi3FreeInstance.argtypes = lib.fmi3Terminate.argtypes = lib.fmi3ExitInitializationMode.argtypes = [P]
-    lib.fmi3EnterInitializationMode.argtypes = [P, c_bool, c_double, c_double, c_bool, c_double]
-    lib.fmi3DoStep.argtypes = [P, c_double, c_double, c_bool, P, P, P, P]
-    lib.fmi3GetFMUState.argtypes = lib.fmi3FreeFMUState.argtypes = [P, POINTER(c_void_p)]
-    lib.fmi3SetFMUState.argtypes = [P, P]
+_REUSE_HOST = _HOST_PREAMBLE + textwrap.dedent(r"""
     flags, last = (c_bool * 3)(), c_double()
     step = lambda inst, t: lib.fmi3DoStep(inst, t, 1e-3, True, byref(flags, 0), byref(flags, 1), byref(flags, 2),
                                           byref(last))
