@@ -39,8 +39,8 @@ from .parameters import ArmParameters
 #: ``BDF5``, variable-order BDF (orders 1-5, scipy's BDF formulas), and ``RADAU5``,
 #: implicit Radau IIA of order 5, L-stable: steps set by accuracy, with the Newton
 #: matrix factored in O(N) by the chain's recursion; the methods for many segments.
-#: ``auto`` (the default) picks DOPRI5 or BDF5 from the chain's stiffness when the
-#: first step is taken (:func:`choose_method`).
+#: ``auto`` (the default) picks DOPRI5 or BDF5 from the chain's stiffness and the tolerance
+#: when the first step is taken (:func:`choose_method`).
 #: The others are scipy.integrate.solve_ivp methods, restarted at every step:
 #: LSODA switches between non-stiff Adams and stiff BDF by itself; Radau and BDF
 #: are implicit.
@@ -55,6 +55,14 @@ COMPILED_ONLY = ("RADAU5", "BDF5")
 #: 1e-2 s steps) DOPRI5 and BDF5 break even at 4 (limit 2.4e-3 s) and BDF5 is 2.4 times faster
 #: at 8 (3e-4 s).
 AUTO_EXPLICIT_STEP = 5e-4
+#: ``auto`` takes DOPRI5 only at relative tolerances tighter than this. At looser ones its step
+#: is no longer set by accuracy but by the stability of a sliding joint's friction state, and
+#: loosening the tolerance buys nothing. Measured at 2 x 4 bars (1e-3 s steps, 1 s; the
+#: straight scenario's closed loop at 1e-2 s for 2 s), DOPRI5 against BDF5: at 1e-8, free
+#: vibration 0.028 against 0.037 s, hubs sliding 0.029 against 0.025 s, closed loop 511 against
+#: 376 us per step; at 1e-7, 0.022 against 0.029, 0.047 against 0.024, 338 against 268 us; at
+#: 1e-5, 0.020 against 0.022, 0.045 against 0.020, 389 against 191 us.
+AUTO_EXPLICIT_RTOL = 1e-7
 #: Above this many coordinates ``auto`` takes BDF5 without computing eigenvalues: such a
 #: chain is always stiff (about 200 bars in all).
 AUTO_DENSE_LIMIT = 200
@@ -302,11 +310,13 @@ def _one_blas_thread():
     return threadpool_limits(1, user_api="blas")
 
 
-def choose_method(model: ArmModel, q, compiled: bool, tip_K=None, tip_C=None) -> str:
-    """What ``method="auto"`` integrates with: ``DOPRI5`` for a chain whose highest rate
-    (:func:`highest_rate`) lets an explicit method take steps of at least
-    :data:`AUTO_EXPLICIT_STEP`, else ``BDF5`` (``LSODA`` without numba)."""
-    if model.n_q <= AUTO_DENSE_LIMIT and 3.3 / highest_rate(model, q, tip_K, tip_C) >= AUTO_EXPLICIT_STEP:
+def choose_method(model: ArmModel, q, compiled: bool, tip_K=None, tip_C=None, rtol: float = 1e-8) -> str:
+    """What ``method="auto"`` integrates with at relative tolerance ``rtol``: ``DOPRI5`` for a
+    chain whose highest rate (:func:`highest_rate`) lets an explicit method take steps of at
+    least :data:`AUTO_EXPLICIT_STEP`, at tolerances tighter than :data:`AUTO_EXPLICIT_RTOL`;
+    else ``BDF5`` (``LSODA`` without numba)."""
+    if (rtol < AUTO_EXPLICIT_RTOL and model.n_q <= AUTO_DENSE_LIMIT
+            and 3.3 / highest_rate(model, q, tip_K, tip_C) >= AUTO_EXPLICIT_STEP):
         return "DOPRI5"
     return "BDF5" if compiled else "LSODA"
 
@@ -516,7 +526,8 @@ class PlantSimulator:
         if self.method is None:
             itf = u.interface
             self.method = choose_method(self.model, self.q, self.compiled,
-                                        None if itf is None else itf.K, None if itf is None else itf.C)
+                                        None if itf is None else itf.K, None if itf is None else itf.C,
+                                        rtol=self.rtol)
         if self.method in ("DOPRI5", "RADAU5", "BDF5") and self.compiled:
             if u is not self._u_data_of:
                 self._u_data = _compiled.input_data(u, self.params.n_links)

@@ -207,7 +207,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="inverse-kinematics branch (default -1: theta_2 <= 0)")
     s.add_argument("--integrator", choices=METHODS, default=None,
                    help="the plant FMU's step integrator (default auto: DOPRI5 or BDF5 from the chain's "
-                        "stiffness)")
+                        "stiffness and the tolerance)")
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="plant parameter override")
     s.add_argument("--out", default="results", help="output folder (default ./results)")
     s.add_argument("--quiet", action="store_true", help="no progress display")

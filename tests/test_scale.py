@@ -11,8 +11,8 @@ import pytest
 
 from fmu_src import compiled
 from fmu_src.parameters import ArmParameters
-from fmu_src.plant import (AUTO_EXPLICIT_STEP, InterfaceSprings, PlantInputs, PlantSimulator, choose_method,
-                           highest_rate)
+from fmu_src.plant import (AUTO_EXPLICIT_RTOL, AUTO_EXPLICIT_STEP, InterfaceSprings, PlantInputs, PlantSimulator,
+                           choose_method, highest_rate)
 
 BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
 needs_numba = pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not available")
@@ -57,6 +57,27 @@ def test_auto_is_explicit_for_few_segments_and_bdf5_for_many():
     assert choose_method(p4, q, True, np.full(2, 4e5), np.full(2, 1e3)) == "DOPRI5"  # the loop scenario's
     assert choose_method(p4, q, True, np.full(2, 4e5), np.full(2, 1e4)) == "BDF5"
     assert choose_method(p4, q, False, np.full(2, 4e5), np.full(2, 1e4)) == "LSODA"
+
+
+@needs_numba
+def test_auto_is_implicit_at_loose_tolerances_where_friction_sets_the_explicit_step():
+    """Looser than AUTO_EXPLICIT_RTOL, DOPRI5's step is held by a sliding joint's friction state
+    (relaxing at k_f |dtheta| / tau_L): loosening the tolerance buys it nothing, BDF5 a lot."""
+    p = ArmParameters(n_links=2, n_segments=4, discretization="second-order")
+    m = PlantSimulator(p).model
+    q = np.zeros(m.n_q)
+    assert choose_method(m, q, True, rtol=1e-8) == "DOPRI5"
+    assert choose_method(m, q, True, rtol=AUTO_EXPLICIT_RTOL) == "BDF5"
+    assert choose_method(m, q, False, rtol=AUTO_EXPLICIT_RTOL) == "LSODA"
+    work = {}
+    for method in ("auto", "DOPRI5"):
+        sim = PlantSimulator(p, rtol=1e-5, atol=1e-7, method=method)
+        sim.reset(dtheta0=[1.0, -1.5])  # the hubs sliding
+        for _ in range(300):
+            sim.advance(1e-3)
+        work[method] = (sim.method, int(sim.stats[compiled.STATS.index("rhs")]))
+    assert work["auto"][0] == "BDF5", work
+    assert work["auto"][1] < 0.5 * work["DOPRI5"][1], work
 
 
 @needs_numba

@@ -89,7 +89,7 @@ class FlexibleArmModel(ModelSlave):
                      "relative tolerance of the step integrator (absolute = tolerance/100)")
         self.declare_string("integrator", "auto",
                             f"step integrator, one of {', '.join(METHODS)} (auto: DOPRI5 or BDF5, by the chain's "
-                            "stiffness; see fmu_src.plant.METHODS)")
+                            "stiffness and the tolerance; see fmu_src.plant.METHODS)")
         self.declare_integer("max_steps", DEFAULT_MAX_STEPS,
                              "most integrator steps in one fmi2DoStep; a step that needs more is "
                              "discarded (fmi2Discard) with the state unchanged")
