@@ -73,7 +73,7 @@ def main(argv=None):
     ap.add_argument("--stop-time", type=float, default=2.0)
     ap.add_argument("--coupling", default="gauss-seidel")
     ap.add_argument("--integrator", default=None,
-                    help="the plant FMU's step integrator (default: the scenario's, DOPRI5)")
+                    help="the plant FMU's step integrator (default: the scenario's, auto)")
     ap.add_argument("--tolerance", type=float, default=None,
                     help="the plant FMU's relative tolerance (default: the FMU's, 1e-8)")
     ap.add_argument("--accuracy", action="store_true",

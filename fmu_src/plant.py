@@ -52,8 +52,9 @@ COMPILED_ONLY = ("RADAU5", "BDF5")
 #: vibration, sliding or not, DOPRI5 is 1.5 times faster than BDF5 at 4 segments per link
 #: (|lambda|_max = 650 1/s, limit 5e-3 s), they break even at 8 (1.1e4 1/s, 3e-4 s), BDF5 is
 #: 7 times faster at 16 (9.7e4 1/s); in the straight scenario's closed loop (interface springs,
-#: 1e-2 s steps) DOPRI5 and BDF5 break even at 4 (limit 2.4e-3 s) and BDF5 is 2.4 times faster
-#: at 8 (3e-4 s).
+#: 1e-2 s steps) the 2 s take about as long with either at 4 (limit 2.4e-3 s; 0.17 to 0.19 s,
+#: though BDF5's share, 370 to 385 us per step, is 1.4 times smaller than DOPRI5's) and BDF5 is
+#: 2.4 times faster at 8 (3e-4 s).
 AUTO_EXPLICIT_STEP = 5e-4
 #: ``auto`` takes DOPRI5 only at relative tolerances tighter than this. At looser ones its step
 #: is no longer set by accuracy but by the stability of a sliding joint's friction state, and
