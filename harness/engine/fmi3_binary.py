@@ -45,10 +45,7 @@ import hashlib
 import os
 import platform
 import re
-import shlex
-import shutil
 import subprocess
-import sys
 import sysconfig
 import tempfile
 import warnings
@@ -154,25 +151,13 @@ def patched_sources(src: Path | None = None) -> dict:
 
 
 def cxx_compiler() -> list[str]:
-    """The C++ compiler command; ``harness.engine.native.CompilerNotFound`` if there is none."""
-    from harness.engine.native import CompilerNotFound, _zig_target
+    """The C++ compiler command (``harness.engine.native.find_compiler``): ``FLEXARM_CXX``, else
+    ``c++``, ``g++`` or ``clang++`` on the PATH, else ``zig c++`` (last: it takes about 65 s here
+    for this library, the system's about 6 s); ``CompilerNotFound`` if there is none."""
+    from harness.engine.native import find_compiler
 
-    cxx = os.environ.get("FLEXARM_CXX")
-    if cxx:
-        return shlex.split(cxx)
-    for name in ("c++", "g++", "clang++"):
-        path = shutil.which(name)
-        if path:
-            return [path]
-    try:
-        import ziglang  # noqa: F401 - the package's presence is what matters
-
-        target = _zig_target()
-        if target is not None:
-            return [sys.executable, "-m", "ziglang", "c++", "-target", target]
-    except ImportError:
-        pass
-    raise CompilerNotFound("no C++ compiler: put c++ on the PATH, install the ziglang package, or set FLEXARM_CXX")
+    return find_compiler("FLEXARM_CXX", "c++", ("c++", "g++", "clang++"), False,
+                         "no C++ compiler: put c++ on the PATH, install the ziglang package, or set FLEXARM_CXX")
 
 
 def fmi3_library() -> Path:

@@ -51,31 +51,46 @@ def _zig_target() -> str | None:
     return None if arch is None else f"{arch}-linux-gnu.2.17"
 
 
-def c_compiler() -> list[str]:
-    """The C compiler command (a list, to which arguments are appended).
+def find_compiler(env: str, zig_tool: str, names, zig_first: bool, missing: str) -> list[str]:
+    """A compiler command (a list, to which arguments are appended): the command in the
+    environment variable ``env`` if set, else ``zig <zig_tool>`` from the ``ziglang`` package
+    (targeting glibc 2.17) or the first of ``names`` on the PATH, in that order if
+    ``zig_first``, else the other way round.
 
     Raises
     ------
     CompilerNotFound
-        With what was looked for.
+        With the message ``missing``.
     """
-    cc = os.environ.get("FLEXARM_CC")
-    if cc:
-        return shlex.split(cc)
-    try:
-        import ziglang  # noqa: F401 - the package's presence is what matters
+    cmd = os.environ.get(env)
+    if cmd:
+        return shlex.split(cmd)
 
+    def zig():
+        try:
+            import ziglang  # noqa: F401 - the package's presence is what matters
+        except ImportError:
+            return None
         target = _zig_target()
-        if target is not None:
-            return [sys.executable, "-m", "ziglang", "cc", "-target", target]
-    except ImportError:
-        pass
-    for name in ("cc", "gcc", "clang"):
-        path = shutil.which(name)
-        if path:
-            return [path]
-    raise CompilerNotFound("no C compiler: install the ziglang package (pip install ziglang), "
-                           "put cc on the PATH, or set FLEXARM_CC")
+        return None if target is None else [sys.executable, "-m", "ziglang", zig_tool, "-target", target]
+
+    def on_path():
+        path = next((p for p in map(shutil.which, names) if p), None)
+        return None if path is None else [path]
+
+    for found in ((zig, on_path) if zig_first else (on_path, zig)):
+        command = found()
+        if command is not None:
+            return command
+    raise CompilerNotFound(missing)
+
+
+def c_compiler() -> list[str]:
+    """The C compiler command (:func:`find_compiler`): ``FLEXARM_CC``, else zig's (its glibc
+    target makes a guard that loads on older systems), else ``cc``, ``gcc`` or ``clang``."""
+    return find_compiler("FLEXARM_CC", "cc", ("cc", "gcc", "clang"), True,
+                         "no C compiler: install the ziglang package (pip install ziglang), "
+                         "put cc on the PATH, or set FLEXARM_CC")
 
 
 def cache_dir() -> Path:
