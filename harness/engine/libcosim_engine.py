@@ -17,9 +17,17 @@ import math
 import shutil
 import sys
 
-from .master import CoSimulationError, CoSimulationInterrupted, Recorder, _grid_count, interruptible
+from .master import CoSimulationError, Recorder, _grid_count, interruptible, stop_if_interrupted
 from .package import private_folder
 from .ssp import read_ssp
+
+
+def _record_observed(rec, obs, readers, t: float) -> None:
+    """Record the observer's last values of ``readers`` at ``t`` (s)."""
+    row = [t]
+    for idx, refs in readers:
+        row += obs.last_real_values(idx, refs)
+    rec.add(t, row)
 
 
 def cosimulate_libcosim(ssp, stop_time: float, step: float, output_interval: float | None = None,
@@ -73,12 +81,8 @@ def cosimulate_libcosim(ssp, stop_time: float, step: float, output_interval: flo
                     raise rec.failure(CoSimulationError, f"libcosim stopped at t = {done * step:.9g} s",
                                       done * step)
                 done += k
-                row = [done * step]
-                for idx, refs in readers:
-                    row += obs.last_real_values(idx, refs)
-                rec.add(done * step, row)
-                if interrupted["set"]:
-                    raise rec.failure(CoSimulationInterrupted, f"interrupted at t = {done * step:.9g} s", done * step)
+                _record_observed(rec, obs, readers, done * step)
+                stop_if_interrupted(rec, interrupted, done * step)
                 if progress and done % max(1, n_steps // 20) < k:
                     print(f"\r  libcosim t = {done * step:.4f} / {stop_time:g} s", end="", file=sys.stderr, flush=True)
         if progress:
@@ -198,14 +202,10 @@ def cosimulate_ecco(ssp, stop_time: float, power_bonds, step: float = 1e-4, min_
                 steps += 1
                 h_min, h_max = min(h_min, t - t_prev), max(h_max, t - t_prev)
                 t_prev = t
-                row = [t]
-                for idx, vrefs in readers:
-                    row += obs.last_real_values(idx, vrefs)
-                rec.add(t, row)
+                _record_observed(rec, obs, readers, t)
                 if stats is not None:
                     stats.update(steps=steps, min_step_s=h_min, max_step_s=h_max, wall_s=_time.perf_counter() - wall0)
-                if interrupted["set"]:
-                    raise rec.failure(CoSimulationInterrupted, f"interrupted at t = {t:.9g} s", t)
+                stop_if_interrupted(rec, interrupted, t)
                 if progress and steps % 1000 == 0:
                     print(f"\r  libcosim ECCO t = {t:.4f} / {stop_time:g} s, {steps} steps", end="",
                           file=sys.stderr, flush=True)

@@ -96,6 +96,13 @@ def interruptible():
         signal.signal(signal.SIGINT, old)
 
 
+def stop_if_interrupted(rec, interrupted, t: float) -> None:
+    """Raise :class:`CoSimulationInterrupted` (with ``rec``'s rows up to ``t`` (s)) if Ctrl-C
+    set the :func:`interruptible` flag ``interrupted`` during the run."""
+    if interrupted["set"]:
+        raise rec.failure(CoSimulationInterrupted, f"interrupted at t = {t:.9g} s", t)
+
+
 class Recorder:
     """The rows of a run: kept in memory, streamed into a CSV file, checked as they come.
 
@@ -312,9 +319,7 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
                 a = clock()
                 record(t0 + (k + 1) * step)
                 spent["record"] += clock() - a
-            if interrupted["set"]:
-                tn = t0 + (k + 1) * step
-                raise rec.failure(CoSimulationInterrupted, f"interrupted at t = {tn:.9g} s", tn)
+            stop_if_interrupted(rec, interrupted, t0 + (k + 1) * step)
             if progress:
                 now = _time.perf_counter()
                 if now - last_print > 1.0 or k + 1 == n_steps:
