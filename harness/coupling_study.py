@@ -28,7 +28,9 @@ def scheme_errors(result, reference, grid_step: float = DEFAULT_OUTPUT_INTERVAL)
     times, the reference taken at the same times: at a coarse output a peak missed between two
     samples is the sampling's, not the coupling's), ``"tip_distance_m"``,
     ``"coupling_energy_over_crossed"`` (final coupling energy over the interface throughput),
-    ``"crossed_J"``, ``"passivity"`` (the :func:`harness.verification.checks.check_cosim_passivity` verdict)``}``.
+    ``"crossed_J"``, ``"passivity"`` (the :func:`harness.verification.checks.check_cosim_passivity` verdict,
+    whose value is the observer's minimum relative to the energy dissipated so far),
+    ``"min_observer_J"`` (the passivity observer's minimum, J; 0 at t = 0)``}``.
     """
     from .verification import checks as ck
 
@@ -39,7 +41,8 @@ def scheme_errors(result, reference, grid_step: float = DEFAULT_OUTPUT_INTERVAL)
     return {"phi11_error": float(np.max(np.abs(result["plant.phi[1,1]"]))) / phi_ref - 1,
             "tip_distance_m": tip_difference(result, reference[grid]),
             "coupling_energy_over_crossed": created / crossed if crossed > 0 else float("inf"),
-            "crossed_J": crossed, "passivity": ck.check_cosim_passivity(result)}
+            "crossed_J": crossed, "passivity": ck.check_cosim_passivity(result),
+            "min_observer_J": float(np.min(ck.passivity_observer(result)))}
 
 
 def coupling_study(scenario: str, steps, couplings=("gauss-seidel", "jacobi"), ssp=None, build_dir=None,

@@ -978,10 +978,36 @@ def _numeric(name, rows) -> bool:
     return all(_is_number(r[name]) for r in rows)
 
 
-def _cells(ax, xs, ys, values, colors=None, labels=None, log_color=False):
+#: What each metric of ``runs.csv`` is, with its unit: the colour bar's label of a heat map.
+METRIC_LABELS = {"max_abs_phi_11_deg": "max |phi_11| (deg)", "max_tip_error_m": "max tip error (m)",
+                 "coupling_energy_J": "energy created by the coupling (J)",
+                 "passivity_min_J": "min passivity observer (J)", "run_time_s": "run time (s)"}
+#: Metrics spanning decades: drawn on a logarithmic colour scale.
+LOG_METRICS = ("max_tip_error_m", "run_time_s")
+#: The units of the `flexarm simulate` options a spec may vary (plant parameters: their own).
+OPTION_UNITS = {"step": "s", "stop_time": "s", "output_interval": "s", "Kc": "N/m", "Cc": "N s/m",
+                "T_task": "s", "tolerance": "relative", "segments": "bars per link"}
+#: Axis names of the options whose contract name says little on a plot.
+OPTION_WORDS = {"step": "communication step", "stop_time": "stop time", "output_interval": "output interval",
+                "T_task": "task time T_task", "segments": "segments"}
+
+
+def axis_label(name: str) -> str:
+    """A varied name with its unit, for an axis: ``"communication step (s)"``, ``"Kc (N/m)"``."""
+    unit = OPTION_UNITS.get(name)
+    if unit is None:
+        known = {**LINK_PARAMETERS, **SCALAR_PARAMETERS}.get(name)
+        unit = known[1].replace(".", " ").replace("m2", "m^2").replace("s2", "s^2") if known else None
+    words = OPTION_WORDS.get(name, name)
+    if name == "segments":
+        return "bars per link"
+    return f"{words} ({unit})" if unit else words
+
+
+def _cells(ax, xs, ys, values, colors=None, labels=None, norm=None, cmap=None):
     """Draw a categorical grid of cells (x values x y values) on ``ax``: ``values[(x, y)]`` a
-    category index into ``colors``, or a number (NaN: a grey cell, with ``labels[(x, y)]``)."""
-    import matplotlib
+    category index into ``colors``, or a number coloured by ``cmap`` and ``norm`` (shared by
+    every panel of a figure) and written in the cell (NaN: a grey cell, with ``labels[(x, y)]``)."""
     import matplotlib.colors as mcolors
     import numpy as np
 
@@ -994,17 +1020,17 @@ def _cells(ax, xs, ys, values, colors=None, labels=None, log_color=False):
         im = ax.imshow(grid, origin="lower", cmap=mcolors.ListedColormap(colors), vmin=-0.5,
                        vmax=len(colors) - 0.5, aspect="auto")
     else:
-        finite = grid[np.isfinite(grid)]
-        norm = None
-        if log_color and finite.size and finite.min() > 0 and finite.max() > finite.min():
-            norm = mcolors.LogNorm(vmin=finite.min(), vmax=finite.max())
-        cmap = matplotlib.colormaps["viridis"].copy()
-        cmap.set_bad("#d9d9d9")
         im = ax.imshow(np.ma.masked_invalid(grid), origin="lower", cmap=cmap, norm=norm, aspect="auto")
+        size = 8 if len(xs) <= 6 else 7
         for (x, y), v in values.items():
-            text = f"{v:.3g}" if np.isfinite(v) else (labels or {}).get((x, y), "")
-            ax.text(xi[x], yi[y], text, ha="center", va="center", fontsize=6,
-                    color="white" if np.isfinite(v) else "black")
+            if np.isfinite(v):
+                r, g, b, _ = cmap(norm(v))
+                dark = 0.299 * r + 0.587 * g + 0.114 * b < 0.5  # white on dark cells, black on light ones
+                ax.text(xi[x], yi[y], f"{v:.3g}", ha="center", va="center", fontsize=size,
+                        color="white" if dark else "black")
+            else:
+                ax.text(xi[x], yi[y], (labels or {}).get((x, y), ""), ha="center", va="center", fontsize=size,
+                        color="black")
     ax.set_xticks(np.arange(len(xs) + 1) - 0.5, minor=True)
     ax.set_yticks(np.arange(len(ys) + 1) - 0.5, minor=True)
     ax.grid(which="minor", color="white", linewidth=1.5)
@@ -1039,13 +1065,17 @@ def _panel_title(key):
 MAX_PANELS = 16
 
 
-def heat_map(spec: SweepSpec, out_dir, metric: str, x: str, y: str):
-    """``heat_map_<metric>.png``: ``metric`` over the varied ``x`` and ``y``, one panel per value
-    of the other varied names. A grid is drawn as cells, sampled points as coloured dots; a run
-    without the metric is left blank. Returns the path, or None if there is nothing to draw."""
+def heat_map_figure(spec: SweepSpec, out_dir, metric: str, x: str, y: str):
+    """The figure of :func:`heat_map` (matplotlib), or None if there is nothing to draw.
+
+    Every panel is coloured on one scale, the metric's range over all panels (logarithmic for
+    :data:`LOG_METRICS`), with one colour bar for the figure, so that the same colour is the same
+    value in every panel."""
     import matplotlib
     matplotlib.use("Agg")
+    import matplotlib.colors as mcolors
     import matplotlib.pyplot as plt
+    import numpy as np
 
     out = Path(out_dir)
     rows = _rows_of(spec, out)
@@ -1055,32 +1085,60 @@ def heat_map(spec: SweepSpec, out_dir, metric: str, x: str, y: str):
     groups = _panels(rows, x, y, others)
     if len(groups) > MAX_PANELS:
         return None
+
+    # a run that did not finish has no value here (its metrics are those of the part recorded)
+    def value(r):
+        v = _float(r[metric])
+        return v if r["status"] == "ok" and v is not None and math.isfinite(v) else float("nan")
+
+    finite = np.array([v for v in map(value, rows) if math.isfinite(v)])
+    log = metric in LOG_METRICS and finite.size > 0 and finite.min() > 0 and finite.max() > finite.min()
+    lo, hi = (finite.min(), finite.max()) if finite.size else (0.0, 1.0)
+    if hi == lo:
+        lo, hi = lo - 0.5 * (abs(lo) or 1.0), hi + 0.5 * (abs(hi) or 1.0)
+    norm = mcolors.LogNorm(vmin=lo, vmax=hi) if log else mcolors.Normalize(vmin=lo, vmax=hi)
+    cmap = matplotlib.colormaps["viridis"].with_extremes(bad="#d9d9d9")
+
     ncol = min(len(groups), 4)
     nrow = math.ceil(len(groups) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.6 * nrow), squeeze=False)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol + 1.0, 3.2 * nrow + 0.5), squeeze=False,
+                             layout="constrained")
+    mappable = None
     for ax, key in zip(axes.flat, sorted(groups, key=_scheme_order)):
         rs = groups[key]
         xs, ys = sorted({r[x] for r in rs}), sorted({r[y] for r in rs})
-        # a run that did not finish has no value here (its metrics are those of the part recorded)
-        value = lambda r: _float(r[metric]) if r["status"] == "ok" and _float(r[metric]) is not None else float("nan")  # noqa: E731
         if len(xs) * len(ys) <= len(rs):
-            im = _cells(ax, xs, ys, {(r[x], r[y]): value(r) for r in rs},
-                        labels={(r[x], r[y]): r["status"] for r in rs},
-                        log_color=metric in ("max_tip_error_m", "run_time_s"))
+            mappable = _cells(ax, xs, ys, {(r[x], r[y]): value(r) for r in rs},
+                              labels={(r[x], r[y]): r["status"] for r in rs}, norm=norm, cmap=cmap)
         else:
             pts = [(r[x], r[y], value(r)) for r in rs if math.isfinite(value(r))]
-            im = ax.scatter([p[0] for p in pts], [p[1] for p in pts], c=[p[2] for p in pts], s=40)
+            mappable = ax.scatter([p[0] for p in pts], [p[1] for p in pts], c=[p[2] for p in pts], s=40,
+                                  cmap=cmap, norm=norm)
             for scale, name in ((ax.set_xscale, x), (ax.set_yscale, y)):
                 v = [r[name] for r in rs]
                 if min(v) > 0 and max(v) / min(v) > 20:
                     scale("log")
-        fig.colorbar(im, ax=ax, label=metric)
-        ax.set(xlabel=x, ylabel=y, title=_panel_title(key))
+        ax.set(xlabel=axis_label(x), ylabel=axis_label(y), title=_panel_title(key))
     for ax in list(axes.flat)[len(groups):]:
         ax.set_visible(False)
-    fig.suptitle(f"{spec.scenario}: {metric}", fontsize=10)
-    fig.tight_layout()
-    path = out / f"heat_map_{metric}.png"
+    label = METRIC_LABELS.get(metric, metric)
+    fig.colorbar(mappable, ax=[a for a in axes.flat[:len(groups)]], label=label, shrink=0.9)
+    fig.suptitle(f"{spec.scenario}: {label}" + (" (grey: run did not finish)" if any(
+        not math.isfinite(value(r)) for r in rows) else ""), fontsize=10)
+    return fig
+
+
+def heat_map(spec: SweepSpec, out_dir, metric: str, x: str, y: str):
+    """``heat_map_<metric>.png``: ``metric`` over the varied ``x`` and ``y``, one panel per value
+    of the other varied names, one colour scale for all panels. A grid is drawn as cells with their
+    values written in, sampled points as coloured dots; a run without the metric is left grey.
+    Returns the path, or None if there is nothing to draw."""
+    import matplotlib.pyplot as plt
+
+    fig = heat_map_figure(spec, out_dir, metric, x, y)
+    if fig is None:
+        return None
+    path = Path(out_dir) / f"heat_map_{metric}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -1132,7 +1190,7 @@ def stability_map(spec: SweepSpec, out_dir):
         xs, ys = sorted({r["step"] for r in rs}), sorted({r["Kc"] for r in rs})
         _cells(ax, xs, ys, {(r["step"], r["Kc"]): stability_category(r) for r in rs}, colors=[c for _, c in STABILITY])
         extra = ", ".join(f"{o} = {json.loads(v):g}" for o, v in zip(others, k[1:]))
-        ax.set(xlabel="communication step [s]", ylabel="Kc [N/m]", title=k[0] + (f"\n{extra}" if extra else ""))
+        ax.set(xlabel=axis_label("step"), ylabel=axis_label("Kc"), title=k[0] + (f"\n{extra}" if extra else ""))
     for ax in list(axes.flat)[len(order):]:
         ax.set_visible(False)
     fig.legend(handles=[Patch(color=c, label=n) for n, c in STABILITY], loc="lower center", ncol=4, fontsize=8)

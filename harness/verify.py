@@ -47,7 +47,7 @@ from harness import verify_jobs as jobs
 from harness.build import build_plant, build_system
 from harness.verification.plant_run import chirp_inputs, piecewise_random_inputs, run_plant
 from harness.report import (CLOSED_LOOP_QUANTITIES, _dynamics_figure, _elastica_figure, _html, _jsonable,
-                            _plant_energy_figure, _png)
+                            _plant_energy_figure, _png, counts_axis)
 
 PAPER_PHI11 = {"straight": 1.2, "loop": 0.8}  # deg, the paper's Section 4 ("about")
 #: Communication steps (s) of the scheme table (straight scenario; the loop at 1e-3 s), and
@@ -103,7 +103,7 @@ def run_section(checks: list, title: str, fn, *args):
     except Exception as exc:
         checks.append(ck.Check(name=f"{title}: ran to completion", passed=False, value=float("nan"),
                                limit=float("nan"), unit="",
-                               detail=f"{type(exc).__name__}: {exc}".splitlines()[0][:500]))
+                               detail=f"{type(exc).__name__}: {exc}"))
         return None
 
 
@@ -478,7 +478,7 @@ def _dissipation(fmu_dir, checks):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     for disc, marker in (("paper", "o"), ("second-order", "s")):
         w = [m["closed_form"]["omega_d"] for m in modes[disc]]
         axes[0].plot(w, [m["closed_form"]["zeta"] for m in modes[disc]], "-", color="0.6")
@@ -573,7 +573,7 @@ def _scenarios(futures, S, checks, step):
         r = run["result"]
         ok = run["status"] == "ok"
         checks.append(ck.Check(f"{name}: co-simulation through the FMUs completes (Gauss-Seidel, h = {step:g} s)",
-                               ok, float(r["time"][-1]), S["T_scen"][name], "s", run["status"][:200]))
+                               ok, float(r["time"][-1]), S["T_scen"][name], "s", run["status"]))
         checks.append(ck.check_energy_balance(r, 1e-6, prefix="plant.", name=f"{name}: plant FMU ledger in the closed loop"))
         checks.append(ck.check_system_balance(ref, 1e-6, name=f"{name}: monolithic reference, system energy balance"))
         checks.append(ck.check_cosim_passivity(r, Kc=KC, name=f"{name}: passivity observer of the co-simulated system"))
@@ -620,7 +620,7 @@ def _coupling_energy(futures, S, checks):
             r = run["result"]
             e = ck.coupling_energy(r)  # the controller's own account: consistent for a moving reference
             per_step = np.diff(e)
-            rows.append({"step": h, "status": run["status"][:120], "total_J": float(e[-1]),
+            rows.append({"step": h, "status": run["status"], "total_J": float(e[-1]),
                          "max_per_step_J": float(np.max(np.abs(per_step))) if per_step.size else 0.0,
                          "mean_per_step_J": float(np.mean(per_step)) if per_step.size else 0.0,
                          "throughput_J": ck.interface_throughput(r)})
@@ -662,17 +662,18 @@ def _schemes(futures, S, checks):
         e = scheme_errors(r, futures[("reference", name)].result()["result"])
         phi_err, tip, rel, crossed, po = (e["phi11_error"], e["tip_distance_m"], e["coupling_energy_over_crossed"],
                                           e["crossed_J"], e["passivity"])
-        rows.append({"scenario": name, "scheme": scheme, "step_s": h, "status": run["status"][:120],
+        rows.append({"scenario": name, "scheme": scheme, "step_s": h, "status": run["status"],
                      "passive": bool(ok and po.passed), "phi11_error": phi_err, "tip_distance_m": tip,
-                     "coupling_energy_over_crossed": rel, "min_passivity_observer_J": po.value,
-                     "wall_s": run["wall_s"], "simulated_s": float(r["time"][-1])})
+                     "coupling_energy_over_crossed": rel, "min_passivity_observer_J": e["min_observer_J"],
+                     "min_observer_over_dissipated": po.value, "wall_s": run["wall_s"],
+                     "stepping_wall_s": run["stepping_wall_s"], "simulated_s": float(r["time"][-1])})
         if scheme.startswith("interface") and h == 1e-3:
             good = ok and po.passed and abs(phi_err) <= 0.01 and tip <= 1e-4 and rel <= 1e-4
             checks.append(ck.Check(
                 f"{name}: {scheme} at h = 1e-3 s: passive, |phi_11| within 1 %, tip within 0.1 mm, "
                 f"coupling energy below 1e-4 of what crossed", bool(good), max(abs(phi_err) / 0.01, tip / 1e-4, rel / 1e-4),
-                1.0, "1", f"{run['status'][:60]}; phi_11 error {phi_err:+.2e}, tip {tip:.2e} m, coupling energy "
-                f"{rel:.2e} of {crossed:.4g} J, min observer {po.value:.3g} J, wall {run['wall_s']:.1f} s"))
+                1.0, "1", f"{run['status']}; phi_11 error {phi_err:+.2e}, tip {tip:.2e} m, coupling energy "
+                f"{rel:.2e} of {crossed:.4g} J, min observer {e['min_observer_J']:.3g} J, wall {run['wall_s']:.1f} s"))
     largest = {}
     for scheme, (kind, coupling) in SCHEMES.items():
         if kind == "torque":  # from the held-pose observer scan (section 4b): the plain exchange's limit
@@ -741,6 +742,7 @@ def _closed_loop_convergence(futures, S, checks):
             ax.loglog(Ns, np.maximum(err, 1e-16), style, label=disc)
             entry[disc]["relative_error_to_limit"] = err.tolist()
         ax.set_xlabel("bars per link N")
+        counts_axis(ax, Ns)
         ax.set_title(label, fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
         table["quantities"][key] = entry

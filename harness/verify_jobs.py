@@ -21,18 +21,25 @@ KC = 4e5
 
 
 def run_cosim(ssp, stop_time, step, coupling, parameters=None, output_interval=None, monitor=True, Kc=4e5):
-    """One co-simulation; returns ``{"result", "status", "wall_s"}`` (result up to a failure)."""
+    """One co-simulation; returns ``{"result", "status", "wall_s", "stepping_wall_s", "steps", "step",
+    "coupling"}`` (result up to a failure; ``wall_s`` the whole call, ``stepping_wall_s`` the
+    co-simulation steps alone, ``steps`` how many were taken)."""
     from harness.scenarios import energy_monitor
 
     t0 = time.perf_counter()
+    timings = {}
     try:
         r = cosimulate(ssp, stop_time, step, coupling=coupling, parameters=parameters,
-                       output_interval=output_interval, monitor=energy_monitor(Kc=Kc) if monitor else None)
+                       output_interval=output_interval, monitor=energy_monitor(Kc=Kc) if monitor else None,
+                       timings=timings)
         status = "ok"
     except CoSimulationError as exc:
         r, status = exc.result, str(exc)
-    return {"result": r, "status": status, "wall_s": time.perf_counter() - t0, "step": step,
-            "coupling": coupling}
+    # the steps alone (doStep, exchange, recording): wall_s also counts extracting, loading and
+    # initializing the FMUs, which in a short run is most of it
+    stepping = sum(v for k, v in timings.items() if k != "steps")
+    return {"result": r, "status": status, "wall_s": time.perf_counter() - t0, "stepping_wall_s": stepping,
+            "steps": int(timings.get("steps", 0)), "step": step, "coupling": coupling}
 
 
 def run_reference(name, stop_time):
@@ -59,7 +66,7 @@ def passivity_scan(ssp, coupling, steps, stop_time):
         check = ck.check_cosim_passivity(r, Kc=KC)
         rows.append({"step": h, "min_observer_J": check.value, "throughput_J": ck.interface_throughput(r),
                      "created_J": float(ck.coupling_energy(r, KC)[-1]),
-                     "passive": bool(check.passed and run["status"] == "ok"), "status": run["status"][:160],
+                     "passive": bool(check.passed and run["status"] == "ok"), "status": run["status"],
                      "observer": np.column_stack([r["time"], ck.passivity_observer(r, KC)])[::max(1, r.size // 400)]})
     return rows
 
