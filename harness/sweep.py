@@ -1004,6 +1004,16 @@ def axis_label(name: str) -> str:
     return f"{words} ({unit})" if unit else words
 
 
+def short_number(v) -> str:
+    """A number in few characters, to fit a heat map's cell or tick: 3 significant digits and an
+    exponent without padding (``"2.13e-5"``, ``"0.001"``, ``"4e+5"`` as ``"4e5"``)."""
+    text = f"{v:.3g}"
+    if "e" in text:
+        mant, exp = text.split("e")
+        text = f"{mant}e{int(exp)}"
+    return text
+
+
 def _cells(ax, xs, ys, values, colors=None, labels=None, norm=None, cmap=None):
     """Draw a categorical grid of cells (x values x y values) on ``ax``: ``values[(x, y)]`` a
     category index into ``colors``, or a number coloured by ``cmap`` and ``norm`` (shared by
@@ -1026,7 +1036,7 @@ def _cells(ax, xs, ys, values, colors=None, labels=None, norm=None, cmap=None):
             if np.isfinite(v):
                 r, g, b, _ = cmap(norm(v))
                 dark = 0.299 * r + 0.587 * g + 0.114 * b < 0.5  # white on dark cells, black on light ones
-                ax.text(xi[x], yi[y], f"{v:.3g}", ha="center", va="center", fontsize=size,
+                ax.text(xi[x], yi[y], short_number(v), ha="center", va="center", fontsize=size,
                         color="white" if dark else "black")
             else:
                 ax.text(xi[x], yi[y], (labels or {}).get((x, y), ""), ha="center", va="center", fontsize=size,
@@ -1035,8 +1045,8 @@ def _cells(ax, xs, ys, values, colors=None, labels=None, norm=None, cmap=None):
     ax.set_yticks(np.arange(len(ys) + 1) - 0.5, minor=True)
     ax.grid(which="minor", color="white", linewidth=1.5)
     ax.tick_params(which="minor", length=0)
-    ax.set_xticks(range(len(xs)), [f"{v:.3g}" for v in xs], rotation=45 if len(xs) > 5 else 0)
-    ax.set_yticks(range(len(ys)), [f"{v:.3g}" for v in ys])
+    ax.set_xticks(range(len(xs)), [short_number(v) for v in xs], rotation=45 if len(xs) > 5 else 0)
+    ax.set_yticks(range(len(ys)), [short_number(v) for v in ys])
     return im
 
 
@@ -1122,7 +1132,7 @@ def heat_map_figure(spec: SweepSpec, out_dir, metric: str, x: str, y: str):
     for ax in list(axes.flat)[len(groups):]:
         ax.set_visible(False)
     label = METRIC_LABELS.get(metric, metric)
-    fig.colorbar(mappable, ax=[a for a in axes.flat[:len(groups)]], label=label, shrink=0.9)
+    fig.colorbar(mappable, ax=[a for a in axes.flat[:len(groups)]], label=label, shrink=0.9, pad=0.02)
     fig.suptitle(f"{spec.scenario}: {label}" + (" (grey: run did not finish)" if any(
         not math.isfinite(value(r)) for r in rows) else ""), fontsize=10)
     return fig
@@ -1135,9 +1145,12 @@ def heat_map(spec: SweepSpec, out_dir, metric: str, x: str, y: str):
     Returns the path, or None if there is nothing to draw."""
     import matplotlib.pyplot as plt
 
+    from harness.report import tidy_log_axes
+
     fig = heat_map_figure(spec, out_dir, metric, x, y)
     if fig is None:
         return None
+    tidy_log_axes(fig)
     path = Path(out_dir) / f"heat_map_{metric}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)

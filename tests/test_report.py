@@ -156,13 +156,13 @@ def synthetic_checks():
 
 
 def real_figures():
-    """The report's three-panel convergence figures, from the bar chain at N = 2, 4, 8 (< 1 s)."""
-    from harness.verification.convergence import buckling_study, elastica_study, frequency_study
+    """The report's widest figure, the three panels of the convergence to the elastica, from the
+    bar chain at N = 2, 4, 8 (the studies take a fraction of a second; drawing and rendering the
+    figure a few seconds, the most of this module's time)."""
+    from harness.verification.convergence import elastica_study
 
-    studies = {d: (elastica_study(d, (2, 4, 8)), buckling_study(d, (2, 4, 8)), frequency_study(d, (4, 8)),
-                   frequency_study(d, (4, 8), tip_mass=0.1, tip_inertia=0.005)) for d in ("paper", "second-order")}
-    return {"convergence_elastica": report._elastica_figure(studies),
-            "convergence_dynamics": report._dynamics_figure(studies)}
+    studies = {d: (elastica_study(d, (2, 4, 8)),) for d in ("paper", "second-order")}
+    return {"convergence_elastica": report._elastica_figure(studies)}
 
 
 def stored_summary():
@@ -298,7 +298,7 @@ def test_the_page_fits_1400_px_in_chromium_with_captions_and_relations(page, chr
     m = measure(chromium, page, tmp_path)
     assert m["scroll_width"] <= 1400 and not m["too_wide"], m
     p = Page(page)
-    assert len(p.figures) == 2
+    assert len(p.figures) == 1
     for f in p.figures:
         assert f["img"] == 1 and len(f["caption"]) > 40 and f["title"] and ".png" not in f["title"], f
     assert all(r["relation"] for r in p.rows)
