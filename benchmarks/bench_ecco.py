@@ -67,7 +67,8 @@ def ecco_row(ssp, reference, stop_time, tolerance, Kc, **params) -> dict:
     e = scheme_errors(on_grid(r, grid), reference)
     po = e["passivity"]
     return {"scheme": "libcosim ECCO", "tolerance_J": tolerance, "status": status[:120],
-            "passive": bool(status == "ok" and po.passed), "min_passivity_observer_J": po.value,
+            "passive": bool(status == "ok" and po.passed), "min_passivity_observer_J": e["min_observer_J"],
+            "min_observer_over_dissipated": po.value,
             "phi11_error": e["phi11_error"], "tip_distance_m": e["tip_distance_m"],
             "coupling_energy_over_crossed": e["coupling_energy_over_crossed"], "wall_s": wall,
             "steps": stats.get("steps", 0), "min_step_s": stats.get("min_step_s"),

@@ -56,7 +56,7 @@ def main(argv=None):
     print(f"{args.scenario} scenario, {sc.stop_time:g} s; monolithic reference {wall_ref:.2f} s wall, "
           f"max |phi_11| {phi_ref:.6f} deg")
     print("| scheme | step (s) | status | max \\|phi_11\\| error | max tip distance (m) | coupling energy / crossed "
-          "| min passivity observer (J) | wall (s) | x real time |")
+          "| min passivity observer (J) | wall (s) | wall s per simulated s |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     with tempfile.TemporaryDirectory() as tmp:
         for scheme in args.schemes.split(","):
@@ -66,7 +66,7 @@ def main(argv=None):
                 simulated = float(r["time"][-1])
                 print(f"| {scheme} | {h:g} | {status} | {e['phi11_error']:+.2e}{'' if status == 'ok' else ' (partial)'} | "
                       f"{e['tip_distance_m']:.2e} | {e['coupling_energy_over_crossed']:.2e} | "
-                      f"{e['passivity'].value:.3g} | {wall:.1f} | "
+                      f"{e['min_observer_J']:.3g} | {wall:.1f} | "
                       f"{wall / simulated if simulated > 0 else float('inf'):.2f} |", flush=True)
 
 

@@ -7,7 +7,6 @@ convergence figures of the bar chain at a few segment counts (the widest figures
 a summary whose studies are those of a ``flexarm verify --quick`` run
 (``tests/data/verify_quick_summary.json``), and check records carrying every relation and kind.
 """
-import copy
 import json
 import os
 import re
