@@ -139,8 +139,9 @@ def relation_of(check: dict) -> tuple[str, bool]:
     """``(relation, stated)``: the check's own ``relation`` (``"<="``, ``">="``, ``"within"``,
     ``"n/a"``), or, for a record without one, the relation its value, limit and verdict imply
     (``stated`` False): no finite value is "n/a"; a passed check is ``value <= limit`` or
-    ``value >= limit`` as the numbers stand; a failed one ``>=`` for a negative limit or an order
-    (those are lower bounds), else ``<=``."""
+    ``value >= limit`` as the numbers stand (on a tie ``>=`` for a run that completes, the time it
+    reached, else ``<=``); a failed one ``>=`` for a negative limit or an order (those are lower
+    bounds), else ``<=``."""
     rel = check.get("relation")
     if rel:
         return str(rel), True
@@ -149,7 +150,9 @@ def relation_of(check: dict) -> tuple[str, bool]:
         return "n/a", False
     value, limit = float(value), float(limit)
     if check.get("passed"):
-        return ("<=" if value <= limit else ">="), False
+        if value == limit:  # a run that reached its stop time: the time recorded is a lower bound
+            return (">=" if "complete" in check.get("name", "").lower() else "<="), False
+        return ("<=" if value < limit else ">="), False
     lower = limit < 0 or "order" in check.get("name", "").lower()
     return (">=" if lower else "<="), False
 

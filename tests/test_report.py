@@ -229,6 +229,8 @@ def test_relation_fallback_and_units():
     assert report.relation_of({"value": 1.0, "limit": -1e-6, "passed": True}) == (">=", False)
     assert report.relation_of({"value": -0.5, "limit": -1e-6, "passed": False}) == (">=", False)
     assert report.relation_of({"value": 0.5, "limit": 1e-6, "passed": False}) == ("<=", False)
+    assert report.relation_of({"name": "straight: co-simulation completes", "value": 2.0, "limit": 2.0,
+                               "passed": True}) == (">=", False)
     assert report.relation_of({"value": 0.5, "limit": 1e-6, "passed": False, "relation": "within"}) == ("within", True)
     assert report.unit_text({"name": "paper: buckling load, order", "unit": "1", "value": 1.0}) == "convergence order"
     assert report.unit_text({"name": "plant FMU (1x4, second-order): Rayleigh damping", "unit": "1",
