@@ -257,6 +257,7 @@ def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -
         if Path(built) != dest:
             os.replace(built, dest)
     _check_binaries(dest, builder)
+    set_model_description_flags(dest)
     if fmi_version == 2:
         install_guard(dest)
     else:
@@ -268,6 +269,40 @@ def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -
         # guard needs to load Python in a host without it
         install_fmi3_binary(dest, extra={"resources/flexarm_runtime.txt": runtime})
     return dest
+
+
+#: Capability flags the builders get wrong for these FMUs: pythonfmu and pythonfmu3 declare
+#: ``needsExecutionTool="true"``, which the standard means for an FMU that is only a front to
+#: another tool that must run beside it. These FMUs carry their model (``resources/fmu_src``) and
+#: load their Python runtime themselves, as any FMU loads the libraries it links; hosts that
+#: cannot serve an execution tool (PyFMI) refuse an FMU that claims to need one.
+MODEL_DESCRIPTION_FLAGS = {"needsExecutionTool": "false"}
+
+
+def set_model_description_flags(fmu: Path, flags=None) -> None:
+    """Rewrite the ``CoSimulation`` attributes ``flags`` (default :data:`MODEL_DESCRIPTION_FLAGS`)
+    in the model description of ``fmu`` (FMI 2.0 or 3.0), in place; everything else is kept
+    byte for byte."""
+    import re
+
+    flags = MODEL_DESCRIPTION_FLAGS if flags is None else flags
+    with zipfile.ZipFile(fmu) as src:
+        xml = src.read("modelDescription.xml").decode("utf-8")
+        match = re.search(r"<CoSimulation\b[^>]*>", xml)
+        if match is None:
+            raise RuntimeError(f"{fmu.name}: its model description has no CoSimulation element")
+        tag = match.group(0)
+        for key, value in flags.items():
+            attr = f'{key}="{value}"'
+            tag, n = re.subn(rf'\b{key}="[^"]*"', attr, tag)
+            if n == 0:
+                tag = tag.replace("<CoSimulation", f"<CoSimulation {attr}", 1)
+        xml = xml[:match.start()] + tag + xml[match.end():]
+        tmp = fmu.with_name(fmu.name + ".tmp")
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                dst.writestr(info, xml.encode("utf-8") if info.filename == "modelDescription.xml" else src.read(info))
+    os.replace(tmp, fmu)
 
 
 def _check_binaries(fmu: Path, builder=pythonfmu.builder) -> None:
@@ -356,9 +391,18 @@ def default_parameters(fmu) -> dict:
     return out
 
 
+#: The communication step each system proposes to a fixed-step host with Jacobi coupling
+#: (OMSimulator's annotation, s): the largest at which that scheme stayed passive holding a
+#: pose (docs/coupling.md: 5e-6 s for the torque exchange; the interface scheme at every step
+#: scanned, 1e-4 to 0.1 s).
+SYSTEM_STEPS = {"torque": 5e-6, "interface": 1e-3}
+
+
 def write_system(plant_fmu, controller_fmu, n_links: int, n_segments: int, path,
-                 plant_parameters=None, controller_parameters=None, stop_time=None, kind: str = "torque"):
-    """Write the closed loop as an SSP 1.0 package at ``path``.
+                 plant_parameters=None, controller_parameters=None, stop_time=None, kind: str = "torque",
+                 step_size=None):
+    """Write the closed loop as an SSP 1.0 package at ``path``; ``step_size`` (s) is the step it
+    proposes to a fixed-step host (default :data:`SYSTEM_STEPS` of ``kind``).
 
     Component order (a Gauss-Seidel master steps in it): plant first for ``torque``
     (the controller then sees the plant's new state); controller first for
@@ -375,7 +419,8 @@ def write_system(plant_fmu, controller_fmu, n_links: int, n_segments: int, path,
         components=comps,
         parameters={"plant": {**default_parameters(plant_fmu), **(plant_parameters or {})},
                     "controller": {**default_parameters(controller_fmu), **(controller_parameters or {})}},
-        connections=system_connections(n_links, n_segments, kind), stop_time=stop_time)
+        connections=system_connections(n_links, n_segments, kind), stop_time=stop_time,
+        step_size=SYSTEM_STEPS.get(kind) if step_size is None else step_size)
     return write_ssp(system, path)
 
 

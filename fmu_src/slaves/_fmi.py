@@ -491,10 +491,15 @@ class ModelSlave:
                 except Exception as exc:  # noqa: BLE001
                     self.fail(f"initialization at the start time t = {t!r} s refused: {exc}")
                     return self.do_step(current_time, step_size)
-        if not (math.isfinite(t) and math.isfinite(h) and h >= MIN_RELATIVE_STEP * max(1.0, abs(t))):
+        if not (math.isfinite(t) and math.isfinite(h) and h > 0):
             self.log(f"doStep refused: currentCommunicationPoint = {t!r} s and communicationStepSize = {h!r} s "
-                     f"must be finite, with the step at least {MIN_RELATIVE_STEP:g} max(1 s, |t|)", Status.error)
+                     "must be finite, with the step > 0", Status.error)
             return False
+        if h < MIN_RELATIVE_STEP * max(1.0, abs(t)):
+            # A step too short for double precision to resolve at this time (a host's last step
+            # to a stop time its sum of steps missed by round-off, 5e-18 s at t = 0.01 s): the
+            # state moves by less than its round-off, so it stays as it is and only time goes on.
+            return True
         try:
             self.step(current_time, step_size)
             return True

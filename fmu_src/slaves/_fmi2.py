@@ -82,9 +82,22 @@ class Fmi2Adapter(Fmi2Slave):
         structure = root.find("ModelStructure")
         outputs = structure.find("Outputs")
         if outputs is not None:
+            variables = list(root.find("ModelVariables"))
+            parameters = " ".join(str(k) for k, sv in enumerate(variables, 1) if sv.get("causality") == "parameter")
+            from_parameters = set(getattr(self, "START_OUTPUTS_FROM_PARAMETERS", ()))
+            feedthrough = set(getattr(self, "FEEDTHROUGH_OUTPUTS", ()))
             iu = SubElement(structure, "InitialUnknowns")
             for unknown in outputs:
-                SubElement(iu, "Unknown", index=unknown.get("index"))
+                name = variables[int(unknown.get("index")) - 1].get("name").split("[")[0]
+                # A step's outputs follow from the state it ends in: an input set at a
+                # communication point changes no output before the next step (no direct
+                # feedthrough), so a host finds no algebraic loop in a closed loop of these FMUs.
+                if name not in feedthrough:
+                    unknown.set("dependencies", "")
+                attrs = {"index": unknown.get("index")}
+                if name in from_parameters:  # its start value follows from the parameters alone
+                    attrs["dependencies"] = parameters
+                SubElement(iu, "Unknown", attrs)
         return root
 
 

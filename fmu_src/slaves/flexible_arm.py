@@ -71,6 +71,12 @@ class FlexibleArmModel(ModelSlave):
     description = ("Planar multilink highly flexible arm: Hencky bar-chain links, hubs, payload, "
                    "Rayleigh damping, dynamic joint friction; exact nonlinear Lagrangian dynamics")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-3)
+    #: Outputs whose start values follow from the parameters alone, not from the inputs: what
+    #: a controller reads, so a host initializing a closed loop finds no algebraic loop.
+    START_OUTPUTS_FROM_PARAMETERS = _STATE_OUTPUTS + ("x_tip", "y_tip")
+    #: Outputs an input set at a communication point can change before the next step: until
+    #: the first step the interface springs' energy is taken with the anchors as set.
+    FEEDTHROUGH_OUTPUTS = ("U_if",)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -23,7 +23,13 @@ NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    # OMSimulator's vendor annotation (SSP allows any in ssc:Annotation): without it OMSimulator
+    # finds no system to run in an .ssp
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
 }
+#: The communication step an .ssp proposes to a fixed-step host (s) when the system names none:
+#: OMSimulator's own default.
+DEFAULT_STEP = 1e-3
 for _p, _u in NS.items():
     ET.register_namespace(_p, _u)
 
@@ -84,13 +90,18 @@ def write_ssp(system: SystemDescription, path) -> Path:
                              {"name": cname, "source": f"resources/{Path(fmu).name}",
                               "type": "application/x-fmu-sharedlibrary"})
         conns = ET.SubElement(comp, _q("ssd", "Connectors"))
-        # SSP 1.0 has no arrays: an FMI 3.0 array is one connector per element (phi[1,2]), as in FMI 2.0
+        # SSP 1.0 has no arrays: an FMI 3.0 array is one connector per element (phi[1,2]), as in FMI 2.0.
+        # No String connectors: nothing connects them, and OMSimulator cannot import one.
         for v in md.modelVariables:
-            if v.causality in ("input", "output", "parameter"):
+            if v.causality in ("input", "output", "parameter") and v.type != "String":
                 for name, _ in element_names(v):
                     c = ET.SubElement(conns, _q("ssd", "Connector"), {"name": name, "kind": v.causality})
                     ET.SubElement(c, _q("ssc", _TYPES.get(v.type, "Real")))
         params = system.parameters.get(cname, {})
+        # A String parameter at its FMU's start value is left out (the FMU has it anyway): hosts
+        # that take no String binding (OMSimulator) then run the system as it is.
+        strings = {v.name: v.start for v in md.modelVariables if v.type == "String"}
+        params = {k: val for k, val in params.items() if not (k in strings and str(val) == strings[k])}
         if params:
             types = {name: v.type for v in md.modelVariables for name, _ in element_names(v)}
             bindings = ET.SubElement(comp, _q("ssd", "ParameterBindings"))
@@ -112,6 +123,7 @@ def write_ssp(system: SystemDescription, path) -> Path:
         ET.SubElement(cs, _q("ssd", "Connection"), {
             "startElement": c.start_element, "startConnector": c.start_connector,
             "endElement": c.end_element, "endConnector": c.end_connector})
+    _oms_annotation(sysel, system.step_size)
     if system.stop_time is not None:
         attrs = {"startTime": repr(float(system.start_time or 0.0)), "stopTime": repr(float(system.stop_time))}
         ET.SubElement(root, _q("ssd", "DefaultExperiment"), attrs)
@@ -125,6 +137,16 @@ def write_ssp(system: SystemDescription, path) -> Path:
             # time there than the smaller file saves
             z.write(fmu, f"resources/{Path(fmu).name}", compress_type=zipfile.ZIP_STORED)
     return path
+
+
+def _oms_annotation(system_element, step_size) -> None:
+    """OMSimulator's ``org.openmodelica`` annotation on ``system_element``: run it as a
+    weakly coupled system with OMSimulator's fixed-step master at ``step_size`` s."""
+    annotations = ET.SubElement(system_element, _q("ssd", "Annotations"))
+    annotation = ET.SubElement(annotations, _q("ssc", "Annotation"), {"type": "org.openmodelica"})
+    info = ET.SubElement(ET.SubElement(annotation, _q("oms", "Annotations")), _q("oms", "SimulationInformation"))
+    ET.SubElement(info, _q("oms", "FixedStepMaster"),
+                  {"description": "oms-ma", "stepSize": repr(float(step_size or DEFAULT_STEP))})
 
 
 def _value(pe):

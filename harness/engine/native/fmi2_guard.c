@@ -1053,15 +1053,18 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
         return fmi2Error;
     }
     floor_h = MIN_STEP * (fabs(t) > 1.0 ? fabs(t) : 1.0);
-    if (h < floor_h) {
-        guard_log(I, fmi2Error, "%s: communicationStepSize = %g s is below this FMU's smallest step, %g s at "
-                  "t = %g s", fn_, h, floor_h, t);
-        return fmi2Error;
-    }
     if (I->time_known && fabs(t - I->time) > 1e-9 * (fabs(t) > 1.0 ? fabs(t) : 1.0)) {
         guard_log(I, fmi2Error, "%s: currentCommunicationPoint = %.17g s is not the FMU's time %.17g s "
                   "(fmi2SetFMUstate goes back to a saved time)", fn_, t, I->time);
         return fmi2Error;
+    }
+    if (h < floor_h) {
+        /* too short for double precision to resolve at t (a host's last step to a stop time its sum
+           of steps missed by round-off): the state would move by less than its round-off, so it
+           stays, and only the time goes on */
+        I->time = t + h;
+        I->time_known = 1;
+        return fmi2OK;
     }
     I->worst = fmi2OK;
     s = inner.DoStep(I->inner, t, h, noSetFMUStatePriorToCurrentPoint);
