@@ -23,14 +23,21 @@ def system_2x4(fmu_dir, plant_2x4):
 
 
 @pytest.fixture(scope="session")
-def fmi3_fuzz_targets(tmp_path_factory):
-    """The FMI 3.0 twins (2x4 plant and controller) extracted for the fuzzers, each with another
-    FMU (a 1x3 plant) whose states and blobs they try on it: ``{name: (folder, other folder)}``."""
+def system_2x4_fmi3(tmp_path_factory):
+    """The FMI 3.0 twins of the paper's topology and their system: ``{"plant", "controller", "ssp"}``."""
     pytest.importorskip("pythonfmu3")
     from harness.build import build_system
+
+    return build_system(2, 4, "paper", tmp_path_factory.mktemp("fmi3") / "fmus", fmi_version=3)
+
+
+@pytest.fixture(scope="session")
+def fmi3_fuzz_targets(tmp_path_factory, system_2x4_fmi3):
+    """The FMI 3.0 twins (2x4 plant and controller) extracted for the fuzzers, each with another
+    FMU (a 1x3 plant) whose states and blobs they try on it: ``{name: (folder, other folder)}``."""
     from harness.engine.fmi3_fuzz import extracted
 
     root = tmp_path_factory.mktemp("fmi3_fuzz")
-    paths = build_system(2, 4, "paper", root / "fmus", fmi_version=3)
+    paths = system_2x4_fmi3
     other = extracted(build_plant(1, 3, "paper", root / "fmus", fmi_version=3), root / "other")
     return {name: (extracted(paths[name], root / name), other) for name in ("plant", "controller")}

@@ -48,13 +48,6 @@ def test_calls_in_the_wrong_state_are_refused(plant_2x4):
         fmu.do_step(1e-3)  # after the reset the instance is a new one
 
 
-@pytest.mark.parametrize("t, h, text", [
-    (0.0, float("nan"), "communicationStepSize = nan must be > 0 and finite"),
-    (0.0, 0.0, "must be > 0 and finite"),
-    (0.0, -1e-3, "must be > 0 and finite"),
-    (float("nan"), 1e-3, "currentCommunicationPoint = nan is not finite"),
-    (0.5, 1e-3, "is not the FMU's time"),
-])
 def test_a_step_below_double_precision_only_advances_time(plant_2x4):
     """A host's last step to its stop time, shorter than the time's round-off (OMSimulator ends
     100 steps of 1e-4 s with one of 5.2e-18 s at t = 0.01 s): accepted, the state unchanged."""
@@ -68,6 +61,13 @@ def test_a_step_below_double_precision_only_advances_time(plant_2x4):
         assert fmu.get(["theta[1]"])[0] > before[0]
 
 
+@pytest.mark.parametrize("t, h, text", [
+    (0.0, float("nan"), "communicationStepSize = nan must be > 0 and finite"),
+    (0.0, 0.0, "must be > 0 and finite"),
+    (0.0, -1e-3, "must be > 0 and finite"),
+    (float("nan"), 1e-3, "currentCommunicationPoint = nan is not finite"),
+    (0.5, 1e-3, "is not the FMU's time"),
+])
 def test_bad_steps_are_refused_at_once_and_change_nothing(plant_2x4, t, h, text):
     with FMUInstance(plant_2x4, "steps") as fmu:
         fmu.initialize({"phi0[1,1]": 0.02})
