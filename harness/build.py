@@ -259,16 +259,38 @@ def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -
     _check_binaries(dest, builder)
     set_model_description_flags(dest)
     if fmi_version == 2:
-        install_guard(dest)
+        from harness.engine.native import FMI_PLATFORM as platform
+
+        guarded = install_guard(dest)
     else:
-        from harness.engine.fmi3_binary import install_fmi3_binary
+        from harness.engine.fmi3_binary import FMI3_PLATFORM as platform, install_fmi3_binary
 
         with zipfile.ZipFile(dest) as z:
             runtime = runtime_description(z.read("modelDescription.xml"))
         # the FMI 3.0 guard, before pythonfmu3's library rebuilt to pass startTime on, and what the
         # guard needs to load Python in a host without it
-        install_fmi3_binary(dest, extra={"resources/flexarm_runtime.txt": runtime})
+        guarded = install_fmi3_binary(dest, extra={"resources/flexarm_runtime.txt": runtime})
+    if guarded:
+        keep_only_platform(dest, platform)
     return dest
+
+
+def keep_only_platform(fmu: Path, platform: str) -> list:
+    """Remove from ``fmu`` (in place) the binaries of every platform but ``platform``, and return
+    their names. The builders also pack their own Windows library (``binaries/win64``,
+    ``binaries/x86_64-windows``), built without the guard and so without its guarantees
+    (docs/interop.md): an FMU without it says plainly that it does not run there."""
+    with zipfile.ZipFile(fmu) as src:
+        drop = [n for n in src.namelist() if n.startswith("binaries/") and not n.startswith(f"binaries/{platform}/")]
+        if not drop:
+            return []
+        tmp = fmu.with_name(fmu.name + ".tmp")
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                if info.filename not in drop:
+                    dst.writestr(info, src.read(info))
+    os.replace(tmp, fmu)
+    return drop
 
 
 #: Capability flags the builders get wrong for these FMUs: pythonfmu and pythonfmu3 declare

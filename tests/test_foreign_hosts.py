@@ -85,6 +85,34 @@ def test_a_missing_host_fails_naming_it(monkeypatch, tmp_path):
         host("fmusim")
 
 
+def test_the_fmus_declare_what_is_true_of_them(system_2x4, system_2x4_fmi3):
+    """No execution tool (they carry their model and load their runtime: PyFMI refuses an FMU that
+    claims to need one), no direct feedthrough (no algebraic loop for OMSimulator), and no binary
+    but the guarded one for this platform."""
+    import zipfile
+    from xml.etree import ElementTree
+
+    from harness.engine.fmi3_binary import FMI3_PLATFORM
+    from harness.engine.native import FMI_PLATFORM
+
+    for fmus, platform in ((system_2x4, FMI_PLATFORM), (system_2x4_fmi3, FMI3_PLATFORM)):
+        for which in ("plant", "controller"):
+            with zipfile.ZipFile(fmus[which]) as z:
+                root = ElementTree.fromstring(z.read("modelDescription.xml"))
+                binaries = {n.split("/")[1] for n in z.namelist() if n.startswith("binaries/") and not n.endswith("/")}
+            assert root.find("CoSimulation").get("needsExecutionTool") == "false", fmus[which].name
+            assert binaries == {platform}, (fmus[which].name, binaries)
+    root = ElementTree.fromstring(zipfile.ZipFile(system_2x4["plant"]).read("modelDescription.xml"))
+    names = [sv.get("name") for sv in root.find("ModelVariables")]
+    deps = {names[int(u.get("index")) - 1]: u.get("dependencies") for u in root.find("ModelStructure/Outputs")}
+    assert deps["theta[1]"] == deps["phi[2,4]"] == "" and deps["U_if"] is None
+    initial = {names[int(u.get("index")) - 1]: u.get("dependencies")
+               for u in root.find("ModelStructure/InitialUnknowns")}
+    assert initial["theta[1]"] and all(root.find("ModelVariables")[int(k) - 1].get("causality") == "parameter"
+                                       for k in initial["theta[1]"].split())
+    assert initial["E_kin"] is None  # depends on everything set, inputs included
+
+
 # ---------------------------------------------------------------- fmusim
 PLANT_START = {"phi0[1,1]": 0.05, "phi0[2,3]": -0.03, "dtheta0[1]": 0.4}
 CONTROLLER_START = {"theta_hold[1]": 0.1, "theta_hold[2]": -0.2, "Cc[1]": 5.0}
