@@ -60,13 +60,23 @@ def column(names, rows, name, last_per_time=False):
     return out
 
 
-def assert_close(a, b, what, tol=1e-9):
+def assert_close(a, b, what, tol=1e-9, worst=None):
+    """``a`` equals ``b`` to ``tol`` times ``max(1, max |b|)``; ``worst`` (a list) collects
+    ``(relative difference, what)``."""
     a, b = np.asarray(a, float).reshape(len(b), -1), np.asarray(b, float).reshape(len(b), -1)
     assert a.shape == b.shape, (what, a.shape, b.shape)
     scale = max(1.0, float(np.max(np.abs(b))))
     err = float(np.max(np.abs(a - b)))
     assert err <= tol * scale, f"{what}: differs by {err:.3g} (scale {scale:.3g})"
+    if worst is not None:
+        worst.append((err / scale, what))
     return err / scale
+
+
+def report(worst, rows):
+    """Print the largest difference (seen with ``pytest -s``)."""
+    err, what = max(worst)
+    print(f"\n{len(worst)} variables x {rows} rows; largest relative difference {err:.2g} ({what})")
 
 
 def fmpy_run(fmu, folder, start, stop, dt, inputs=None):
@@ -142,8 +152,10 @@ def test_fmusim_runs_the_fmi2_fmus_as_fmpy(system_2x4, tmp_path, which):
     ref = fmpy_run(system_2x4[which], tmp_path / "fmpy", start, T, DT)
     assert len(rows) == len(ref) == round(T / DT) + 1
     _did_something(ref, which)
+    worst = []
     for name in ref.dtype.names:
-        assert_close(column(names, rows, name), ref[name], f"fmusim {which} {name}")
+        assert_close(column(names, rows, name), ref[name], f"fmusim {which} {name}", worst=worst)
+    report(worst, len(ref))
 
 
 def _fmi3_start(start):
@@ -166,8 +178,10 @@ def test_fmusim_runs_the_fmi3_twins_as_fmpy(system_2x4_fmi3, tmp_path, which):
     ref = fmpy_run(system_2x4_fmi3[which], tmp_path / "fmpy", {k: v.ravel() for k, v in start.items()}, T, DT)
     assert len(rows) == len(ref) == round(T / DT) + 1
     _did_something(ref, which)
+    worst = []
     for name in ref.dtype.names:
-        assert_close(column(names, rows, name), ref[name], f"fmusim FMI 3.0 {which} {name}")
+        assert_close(column(names, rows, name), ref[name], f"fmusim FMI 3.0 {which} {name}", worst=worst)
+    report(worst, len(ref))
 
 
 # ---------------------------------------------------------------- FMU Compliance Checker
@@ -188,8 +202,10 @@ def test_the_compliance_checker_finds_nothing_and_runs_them_as_fmpy(system_2x4, 
     ref = fmpy_run(system_2x4[which], tmp_path / "fmpy", {}, T, DT, inputs=signal)
     assert len(rows) == len(ref), res.stdout[-500:]
     _did_something(ref, which)
+    worst = []
     for name in ref.dtype.names:
-        assert_close(column(names, rows, name), ref[name], f"checker {which} {name}")
+        assert_close(column(names, rows, name), ref[name], f"checker {which} {name}", worst=worst)
+    report(worst, len(ref))
 
 
 # ---------------------------------------------------------------- OMSimulator
@@ -213,13 +229,14 @@ def test_omsimulator_runs_the_system_as_flexarm_cosim(system_2x4, tmp_path, kind
     ref = cosimulate(ssp, stop, step, coupling="jacobi")
     assert np.ptp(ref["plant.phi[1,1]"]) > 1e-4
     oms = {n.split(".", 2)[-1]: n for n in names[1:]}  # model.system.element.variable
-    checked = 0
+    checked, worst = 0, []
     for name in ref.dtype.names[1:]:
         values = column(names, rows, oms[name], last_per_time=True)
         # flexarm's master initializes the elements in the system's order and records the
         # controller's outputs at t = 0 before it has read the plant (the interface system lists
         # the controller first); OMSimulator initializes in the order of the dependencies.
         first = 1 if kind == "interface" and name.startswith("controller.") else 0
-        assert_close(values[first:], ref[name][first:], f"OMSimulator {kind} {name}")
+        assert_close(values[first:], ref[name][first:], f"OMSimulator {kind} {name}", worst=worst)
         checked += 1
     assert checked == len(ref.dtype.names) - 1
+    report(worst, len(ref))
