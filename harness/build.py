@@ -344,8 +344,10 @@ def check_fmi_version(fmi_version) -> int:
     return int(fmi_version)
 
 
-def _build_model(model: str, module: str, n_links, n_segments, discretization, out_dir, fmi_version=2) -> Path:
-    """Build ``<model>_<tag>[_fmi3].fmu`` from the slave module ``fmu_src.slaves.<module>``."""
+def _build_model(model: str, module: str, n_links, n_segments, discretization, out_dir, fmi_version=2,
+                 scalar_elements=False) -> Path:
+    """Build ``<model>_<tag>[_fmi3].fmu`` from the slave module ``fmu_src.slaves.<module>``
+    (``scalar_elements``: the FMI 3.0 twin for systems, ``<model>_<tag>_fmi3_scalar.fmu``)."""
     check_topology(n_links, n_segments, discretization)
     fmi_version = check_fmi_version(fmi_version)
     name = f"{model}_{topology_tag(n_links, n_segments, discretization)}{fmi_suffix(fmi_version)}"
@@ -353,7 +355,30 @@ def _build_model(model: str, module: str, n_links, n_segments, discretization, o
     script = _SLAVE_TEMPLATE.format(model=model, module=module, n_links=int(n_links),
                                     n_segments=int(n_segments), discretization=discretization, fmi=fmi_version,
                                     imports=imports, preamble=preamble, bases=bases)
+    if scalar_elements:
+        name += SCALAR_SUFFIX
+        script += "    SCALAR_ELEMENTS = True  # one Float64 per array element (fmu_src.slaves._fmi3)\n"
     return _build(name, script, Path(out_dir), fmi_version)
+
+
+#: What the FMI 3.0 twins inside the FMI 3.0 systems add to their names: their arrays are one
+#: Float64 per element, named as in FMI 2.0 (``phi[1,2]``), which is what an SSP 1.0 system (no
+#: arrays) can bind and connect (docs/interop.md, "FMI 3.0 systems in other SSP hosts").
+SCALAR_SUFFIX = "_scalar"
+
+
+def build_system_twins(n_links: int, n_segments: int, discretization: str, out_dir, reuse: bool = False) -> dict:
+    """The FMI 3.0 plant and controller of the FMI 3.0 systems, with scalar elements
+    (``FlexibleArm_<tag>_fmi3_scalar.fmu``, ``EnergyController_<tag>_fmi3_scalar.fmu``):
+    ``{"plant": path, "controller": path}``; ``reuse`` keeps those already in ``out_dir``."""
+    tag = topology_tag(n_links, n_segments, discretization)
+    out = {}
+    for key, model, module in (("plant", "FlexibleArm", "flexible_arm"),
+                               ("controller", "EnergyController", "energy_controller")):
+        path = Path(out_dir) / f"{model}_{tag}{fmi_suffix(3)}{SCALAR_SUFFIX}.fmu"
+        out[key] = path if reuse and path.exists() else _build_model(
+            model, module, n_links, n_segments, discretization, out_dir, 3, scalar_elements=True)
+    return out
 
 
 def build_plant(n_links: int = 2, n_segments: int = 4, discretization: str = "paper",
@@ -466,6 +491,13 @@ def build_system(n_links: int = 2, n_segments: int = 4, discretization: str = "p
     if not (reuse and ctrl.exists()):
         ctrl = build_controller(n_links, n_segments, discretization, out_dir, fmi_version)
     suffix = ("" if kind == "torque" else f"_{kind}") + fmi_suffix(fmi_version)
-    ssp = write_system(plant, ctrl, n_links, n_segments, out_dir / f"FlexibleArmSystem_{tag}{suffix}.ssp",
-                       plant_parameters, controller_parameters, stop_time, kind)
-    return {"plant": plant, "controller": ctrl, "ssp": ssp}
+    # FMI 3.0: the system holds the twins with scalar elements, which SSP 1.0 names can address
+    members = {"plant": plant, "controller": ctrl} if fmi_version == 2 else \
+        build_system_twins(n_links, n_segments, discretization, out_dir, reuse=reuse)
+    ssp = write_system(members["plant"], members["controller"], n_links, n_segments,
+                       out_dir / f"FlexibleArmSystem_{tag}{suffix}.ssp", plant_parameters, controller_parameters,
+                       stop_time, kind)
+    out = {"plant": plant, "controller": ctrl, "ssp": ssp}
+    if fmi_version == 3:
+        out.update(system_plant=members["plant"], system_controller=members["controller"])
+    return out

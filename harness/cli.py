@@ -173,7 +173,8 @@ def make_parser() -> argparse.ArgumentParser:
     b.add_argument("--discretization", choices=DISCRETIZATIONS, default="paper")
     b.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
                    help="FMI version of the FMUs (default 2); 3 writes the FMI 3.0 twins, named *_fmi3.fmu "
-                        "and *_fmi3.ssp, which run on flexarm's master and fmpy")
+                        "(arrays as FMI 3.0 array variables), and the systems *_fmi3.ssp, which hold twins "
+                        "with one variable per array element (*_fmi3_scalar.fmu) that SSP hosts can bind")
     b.add_argument("--out", default=".", help="output folder (default .)")
     b.set_defaults(func=_cmd_build)
 

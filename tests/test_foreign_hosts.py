@@ -209,21 +209,28 @@ def test_the_compliance_checker_finds_nothing_and_runs_them_as_fmpy(system_2x4, 
 
 
 # ---------------------------------------------------------------- OMSimulator
-@pytest.mark.parametrize("kind, step", [("torque", 5e-6), ("interface", 1e-3)])
-def test_omsimulator_runs_the_system_as_flexarm_cosim(system_2x4, tmp_path, kind, step):
+@pytest.mark.parametrize("fmi, kind, step", [(2, "torque", 5e-6), (2, "interface", 1e-3), (3, "torque", 5e-6),
+                                             (3, "interface", 1e-3)])
+def test_omsimulator_runs_the_system_as_flexarm_cosim(request, tmp_path, fmi, kind, step):
     """The .ssp as flexarm writes it (OMSimulator's annotation proposes the step), in OMSimulator's
     fixed-step master against flexarm's Jacobi master at the same step, 0.01 s of the straight scenario
-    from a deflected root spring."""
+    from a deflected root spring. FMI 3.0: the systems' twins with scalar elements; OMSimulator
+    (v3.0.0-114) takes every FMI 3.0 initial unknown to depend on every input, finds an algebraic
+    loop at initialization and, for the torque system, needs its fixed-point loop solver (its default
+    wants directional derivatives, which these FMUs do not provide)."""
     from harness.build import write_system
     from harness.engine.master import cosimulate
     from harness.scenarios import make_scenario
 
+    fmus = request.getfixturevalue("system_2x4" if fmi == 2 else "system_2x4_fmi3")
+    members = (fmus["plant"], fmus["controller"]) if fmi == 2 else (fmus["system_plant"], fmus["system_controller"])
     sc = make_scenario("straight")
     p = sc.fmu_parameters()
-    ssp = write_system(system_2x4["plant"], system_2x4["controller"], 2, 4, tmp_path / f"{kind}.ssp",
+    ssp = write_system(*members, 2, 4, tmp_path / f"{kind}.ssp",
                        {**p["plant"], "phi0[1,1]": 0.02}, p["controller"], sc.stop_time, kind, step_size=step)
     stop = 0.01
-    res = run_host([host("OMSimulator"), ssp.name, f"--stopTime={stop}", "--resultFile=oms.csv"], tmp_path)
+    options = ["--algLoopSolver=fixedpoint"] if (fmi, kind) == (3, "torque") else []
+    res = run_host([host("OMSimulator"), ssp.name, f"--stopTime={stop}", "--resultFile=oms.csv", *options], tmp_path)
     assert "0 errors" in res.stdout, res.stdout[-3000:]
     names, rows = read_csv(tmp_path / "oms.csv")
     ref = cosimulate(ssp, stop, step, coupling="jacobi")
@@ -236,7 +243,7 @@ def test_omsimulator_runs_the_system_as_flexarm_cosim(system_2x4, tmp_path, kind
         # controller's outputs at t = 0 before it has read the plant (the interface system lists
         # the controller first); OMSimulator initializes in the order of the dependencies.
         first = 1 if kind == "interface" and name.startswith("controller.") else 0
-        assert_close(values[first:], ref[name][first:], f"OMSimulator {kind} {name}", worst=worst)
+        assert_close(values[first:], ref[name][first:], f"OMSimulator FMI {fmi} {kind} {name}", worst=worst)
         checked += 1
     assert checked == len(ref.dtype.names) - 1
     report(worst, len(ref))

@@ -94,9 +94,16 @@ class Fmi3Adapter(Fmi3Slave):
     def _refuse_time(self, value):
         self.log("time is the independent variable: it cannot be set (nothing was set)", Status.error)
 
+    #: One Float64 per array element, named as the FMI 2.0 FMUs name them (``phi[1,2]``), instead of
+    #: one array variable: the layout of the FMUs inside the FMI 3.0 systems, which an SSP 1.0 host
+    #: (no arrays) binds and connects by those names (set by ``flexarm build`` in the slave module).
+    SCALAR_ELEMENTS = False
+
     def _register_real(self, name, causality, unit, description, shape):
         import numpy as np
 
+        if self.SCALAR_ELEMENTS and shape:
+            return self._register_real_elements(name, causality, unit, description, shape)
         dims = [Dimension(start=str(n)) for n in shape]
         getter = self._output_getter(name, None if shape else ()) if causality == "output" else \
             self._getter(name, None if shape else ())
@@ -108,6 +115,22 @@ class Fmi3Adapter(Fmi3Slave):
         if unit != "1" and unit not in self.units:
             self.register_units([Unit(unit, **UNITS[unit])])
         return [(v.value_reference, np.arange(int(np.prod(shape))) if shape else 0)]
+
+    def _register_real_elements(self, name, causality, unit, description, shape):
+        from fmu_src.slaves._fmi import index_names
+
+        out = []
+        for flat, (fmi_name, idx) in enumerate(index_names(name, shape)):
+            getter = self._output_getter(name, idx) if causality == "output" else self._getter(name, idx)
+            v = Float64(fmi_name, causality=_CAUSALITY[causality], variability=_VARIABILITY[causality],
+                        description=f"{description}, {fmi_name}", unit=None if unit == "1" else unit,
+                        getter=getter, setter=self._setter(name, idx))
+            self.register_variable(v)
+            out.append((v.value_reference, flat))
+        self._units[name] = unit
+        if unit != "1" and unit not in self.units:
+            self.register_units([Unit(unit, **UNITS[unit])])
+        return out
 
     def _register_attribute(self, name, kind, description):
         cls = Int32 if kind is int else String
@@ -165,6 +188,20 @@ class Fmi3Adapter(Fmi3Slave):
         # pythonfmu3 0.3.4 writes canHandleVariableCommunicationStepSize from another option's value
         for key in ("canGetAndSetFMUState", "canSerializeFMUState", "canHandleVariableCommunicationStepSize"):
             cs.set(key, "true")
+        # As in FMI 2.0 (fmu_src.slaves._fmi2): no output depends directly on an input, and the
+        # measured outputs start from the parameters alone, so a host finds no algebraic loop.
+        names = {int(sv.get("valueReference")): sv.get("name").split("[")[0] for sv in root.find("ModelVariables")}
+        parameters = " ".join(sv.get("valueReference") for sv in root.find("ModelVariables")
+                              if sv.get("causality") == "parameter")
+        from_parameters = set(getattr(self, "START_OUTPUTS_FROM_PARAMETERS", ()))
+        feedthrough = set(getattr(self, "FEEDTHROUGH_OUTPUTS", ()))
+        structure = root.find("ModelStructure")
+        for unknown in structure.findall("Output"):
+            if names[int(unknown.get("valueReference"))] not in feedthrough:
+                unknown.set("dependencies", "")
+        for unknown in structure.findall("InitialUnknown"):
+            if names[int(unknown.get("valueReference"))] in from_parameters:
+                unknown.set("dependencies", parameters)
         return root
 
 
