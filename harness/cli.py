@@ -39,14 +39,35 @@ def _output_folder(path: str, option: str = "--out") -> Path:
 def _cmd_build(args) -> int:
     from harness.build import build_system
 
+    if args.container and args.fmi_version != 2:
+        raise UsageError("--container: the closed-loop FMU is built from the FMI 2.0 FMUs (leave out --fmi-version 3)")
+    step = _number(args.container_step, "--container-step") if args.container else None
     out = _output_folder(args.out)
     paths = build_system(args.links, args.segments, args.discretization, out, fmi_version=args.fmi_version)
     # The interface system reuses the same two FMUs, connected by their interface variables.
     paths["ssp_interface"] = build_system(args.links, args.segments, args.discretization, out,
                                           reuse=True, kind="interface", fmi_version=args.fmi_version)["ssp"]
+    if args.container:
+        from harness.container import ContainerError
+
+        try:
+            paths["container"] = _build_container(args, paths, out, step)
+        except ContainerError as exc:
+            print(f"flexarm: error: {exc}", file=sys.stderr)
+            return 2
     for p in paths.values():
         print(p)
     return 0
+
+
+def _build_container(args, paths, out, step) -> Path:
+    """``FlexibleArmClosedLoop_<tag>.fmu`` of the FMI 2.0 FMUs just built (``--container``)."""
+    from harness.build import topology_tag
+    from harness.container import build_container, container_name
+
+    tag = topology_tag(args.links, args.segments, args.discretization)
+    return build_container(paths["plant"], paths["controller"], args.links, args.segments, out / container_name(tag),
+                           args.coupling, step)
 
 
 def _cmd_verify(args) -> int:
@@ -176,6 +197,17 @@ def make_parser() -> argparse.ArgumentParser:
                         "(arrays as FMI 3.0 array variables), and the systems *_fmi3.ssp, which hold twins "
                         "with one variable per array element (*_fmi3_scalar.fmu) that SSP hosts can bind")
     b.add_argument("--out", default=".", help="output folder (default .)")
+    b.add_argument("--container", action="store_true",
+                   help="also write the closed loop as one co-simulation FMU, FlexibleArmClosedLoop_<tag>.fmu "
+                        "(both FMUs inside, stepped by fmu-manipulation-toolbox's container; its variables are "
+                        "plant.<name> and controller.<name>)")
+    b.add_argument("--coupling", default="interface-gauss-seidel",
+                   choices=("gauss-seidel", "jacobi", "interface-gauss-seidel", "interface-jacobi"),
+                   help="--container: how the container couples the FMUs, as flexarm simulate --coupling "
+                        "(default interface-gauss-seidel)")
+    b.add_argument("--container-step", default="1e-3",
+                   help="--container: its internal communication step in s (default 1e-3; a host's step must be "
+                        "a whole multiple; the torque schemes need a few microseconds, docs/coupling.md)")
     b.set_defaults(func=_cmd_build)
 
     from harness.scenarios import DEFAULT_OUTPUT_INTERVAL, DEFAULT_STEP, SCENARIOS, SCHEMES
