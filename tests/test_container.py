@@ -90,3 +90,23 @@ def test_bad_container_settings_are_refused(system_2x4, tmp_path):
         build_container(system_2x4["plant"], system_2x4["controller"], 2, 4, tmp_path / "x.fmu", "jacobi", 1e-3,
                         {"nope": 1.0})
     assert not (tmp_path / "x.fmu").exists()
+
+
+def test_the_container_in_omsimulator_runs_as_flexarm_simulate(system_2x4, tmp_path, capfd):
+    """OMSimulator imports it as one FMU; its CSV carries 12 significant digits."""
+    coupling, step, stop = "interface-gauss-seidel", 1e-3, 0.02
+    path = _container(system_2x4, tmp_path, coupling, step, capfd)
+    run_host([host("OMSimulator"), path, f"--stopTime={stop}", f"--stepSize={step}", "--resultFile=oms.csv"],
+             tmp_path)
+    hnames, rows = read_csv(tmp_path / "oms.csv")
+    t = np.array([row[0][0] for row in rows])
+    rows = [row for row, last in zip(rows, np.r_[t[1:] != t[:-1], True]) if last]  # a point written twice
+    names, ref = _simulate(system_2x4, tmp_path, coupling, step, stop)
+    assert len(rows) == len(ref)
+    worst = []
+    for j, name in enumerate(names[1:], 1):
+        k = hnames.index(name)
+        assert_close(np.array([row[k] for row in rows], float), ref[:, j], f"container in OMSimulator {name}",
+                     worst=worst)
+    assert len(worst) == len(names) - 1
+    report(worst, len(ref))
