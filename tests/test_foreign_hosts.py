@@ -106,7 +106,7 @@ def test_the_fmus_declare_what_is_true_of_them(system_2x4, system_2x4_fmi3):
     from harness.engine.native import FMI_PLATFORM
 
     for fmus, platform in ((system_2x4, FMI_PLATFORM), (system_2x4_fmi3, FMI3_PLATFORM)):
-        for which in ("plant", "controller"):
+        for which in [k for k in ("plant", "controller", "system_plant", "system_controller") if k in fmus]:
             with zipfile.ZipFile(fmus[which]) as z:
                 root = ElementTree.fromstring(z.read("modelDescription.xml"))
                 binaries = {n.split("/")[1] for n in z.namelist() if n.startswith("binaries/") and not n.endswith("/")}
