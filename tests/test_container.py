@@ -110,3 +110,23 @@ def test_the_container_in_omsimulator_runs_as_flexarm_simulate(system_2x4, tmp_p
                      worst=worst)
     assert len(worst) == len(names) - 1
     report(worst, len(ref))
+
+
+def test_flexarm_build_container_writes_it_and_prints_only_the_files(tmp_path, capfd):
+    """The command (a 1 x 2 arm, to be quick): the FMUs, the systems and the container, one path a
+    line, none of the toolbox's messages; a container of FMI 3.0 FMUs is refused before anything is built."""
+    import fmpy
+
+    from harness.cli import main
+
+    assert main(["build", "--links", "1", "--segments", "2", "--container", "--coupling", "jacobi",
+                 "--container-step", "1e-5", "--out", str(tmp_path / "a")]) == 0
+    printed = capfd.readouterr()
+    lines = printed.out.split()
+    assert lines[-1] == str(tmp_path / "a" / "FlexibleArmClosedLoop_1x2.fmu") and len(lines) == 5, printed.out
+    assert printed.err == "", printed.err
+    md = fmpy.read_model_description(lines[-1])
+    assert md.defaultExperiment.stepSize == "1e-05"
+    assert {"plant.theta[1]", "controller.tau[1]", "plant.phi0[1,2]"} <= {v.name for v in md.modelVariables}
+    assert main(["build", "--fmi-version", "3", "--container", "--out", str(tmp_path / "b")]) == 2
+    assert "--container" in capfd.readouterr().err and not (tmp_path / "b").exists()

@@ -27,6 +27,9 @@ RUN_ELSEWHERE = {
     ("docs/sweep.md", "flexarm sweep examples/sweeps/payload_gain.toml --out payload"): "tests/test_sweep.py",
     ("docs/sweep.md", "dask scheduler --port 8786"): "tests/test_sweep.py",
     ("docs/cli.md", "flexarm build --links 2 --segments 4 --out fmus"): "tests/test_cosim_cli.py",
+    ("docs/interop.md", "OMSimulator FlexibleArmSystem_2x4_interface.ssp --stopTime=0.5 --resultFile=result.csv"):
+        "tests/test_foreign_hosts.py (OMSimulator from ../shared/hosts/)",
+    ("docs/interop.md", "flexarm build --links 2 --segments 4 --container --out fmus"): "tests/test_container.py",
 }
 SHORT = "0.05"  # s
 
