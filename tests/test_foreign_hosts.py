@@ -123,6 +123,23 @@ def test_the_fmus_declare_what_is_true_of_them(system_2x4, system_2x4_fmi3):
     assert initial["E_kin"] is None  # depends on everything set, inputs included
 
 
+def test_a_system_carries_a_string_parameter_only_off_its_default(system_2x4, tmp_path):
+    """OMSimulator takes no String connector or binding: the .ssp has no String connector, and a String
+    binding only where the value is not the FMU's default (which a host then needs to take)."""
+    import zipfile
+
+    from harness.build import write_system
+    from harness.engine.ssp import read_ssp
+
+    for value in ("auto", "RADAU5"):
+        ssp = write_system(system_2x4["plant"], system_2x4["controller"], 2, 4, tmp_path / f"{value}.ssp",
+                           {"integrator": value, "phi0[1,1]": 0.01})
+        ssd = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode()
+        assert "<ssc:String" not in ssd and 'type="org.openmodelica"' in ssd and 'stepSize="5e-06"' in ssd
+        params = read_ssp(ssp, tmp_path / value).parameters["plant"]
+        assert params.get("integrator") == (None if value == "auto" else value) and params["phi0[1,1]"] == 0.01
+
+
 # ---------------------------------------------------------------- fmusim
 PLANT_START = {"phi0[1,1]": 0.05, "phi0[2,3]": -0.03, "dtheta0[1]": 0.4}
 CONTROLLER_START = {"theta_hold[1]": 0.1, "theta_hold[2]": -0.2, "Cc[1]": 5.0}
