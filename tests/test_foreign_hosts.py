@@ -6,7 +6,9 @@ with flexarm's master, to 1e-9 of each variable's scale, ``max(1, max |x|)``.
 
 A host that is missing fails its test with a message naming it: these tests say whether the
 FMUs run in other tools, so a silent skip would claim what was not tried. Short runs (0.01 to
-0.02 s): each host starts the FMUs' Python once, a few seconds per test.
+0.02 s): each host starts the FMUs' Python once, a few seconds per test; the torque systems in
+OMSimulator take longer (up to about 20 s on a loaded machine: 2000 steps of 5e-6 s, the step at
+which that scheme is passive, in both OMSimulator and flexarm's master).
 """
 import csv
 import os
