@@ -257,17 +257,74 @@ def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -
         if Path(built) != dest:
             os.replace(built, dest)
     _check_binaries(dest, builder)
+    set_model_description_flags(dest)
     if fmi_version == 2:
-        install_guard(dest)
+        from harness.engine.native import FMI_PLATFORM as platform
+
+        guarded = install_guard(dest)
     else:
-        from harness.engine.fmi3_binary import install_fmi3_binary
+        from harness.engine.fmi3_binary import FMI3_PLATFORM as platform, install_fmi3_binary
 
         with zipfile.ZipFile(dest) as z:
             runtime = runtime_description(z.read("modelDescription.xml"))
         # the FMI 3.0 guard, before pythonfmu3's library rebuilt to pass startTime on, and what the
         # guard needs to load Python in a host without it
-        install_fmi3_binary(dest, extra={"resources/flexarm_runtime.txt": runtime})
+        guarded = install_fmi3_binary(dest, extra={"resources/flexarm_runtime.txt": runtime})
+    if guarded:
+        keep_only_platform(dest, platform)
     return dest
+
+
+def keep_only_platform(fmu: Path, platform: str) -> list:
+    """Remove from ``fmu`` (in place) the binaries of every platform but ``platform``, and return
+    their names. The builders also pack their own Windows library (``binaries/win64``,
+    ``binaries/x86_64-windows``), built without the guard and so without its guarantees
+    (docs/interop.md): an FMU without it says plainly that it does not run there."""
+    with zipfile.ZipFile(fmu) as src:
+        drop = [n for n in src.namelist() if n.startswith("binaries/") and not n.startswith(f"binaries/{platform}/")]
+        if not drop:
+            return []
+        tmp = fmu.with_name(fmu.name + ".tmp")
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                if info.filename not in drop:
+                    dst.writestr(info, src.read(info))
+    os.replace(tmp, fmu)
+    return drop
+
+
+#: Capability flags the builders get wrong for these FMUs: pythonfmu and pythonfmu3 declare
+#: ``needsExecutionTool="true"``, which the standard means for an FMU that is only a front to
+#: another tool that must run beside it. These FMUs carry their model (``resources/fmu_src``) and
+#: load their Python runtime themselves, as any FMU loads the libraries it links; hosts that
+#: cannot serve an execution tool (PyFMI) refuse an FMU that claims to need one.
+MODEL_DESCRIPTION_FLAGS = {"needsExecutionTool": "false"}
+
+
+def set_model_description_flags(fmu: Path, flags=None) -> None:
+    """Rewrite the ``CoSimulation`` attributes ``flags`` (default :data:`MODEL_DESCRIPTION_FLAGS`)
+    in the model description of ``fmu`` (FMI 2.0 or 3.0), in place; everything else is kept
+    byte for byte."""
+    import re
+
+    flags = MODEL_DESCRIPTION_FLAGS if flags is None else flags
+    with zipfile.ZipFile(fmu) as src:
+        xml = src.read("modelDescription.xml").decode("utf-8")
+        match = re.search(r"<CoSimulation\b[^>]*>", xml)
+        if match is None:
+            raise RuntimeError(f"{fmu.name}: its model description has no CoSimulation element")
+        tag = match.group(0)
+        for key, value in flags.items():
+            attr = f'{key}="{value}"'
+            tag, n = re.subn(rf'\b{key}="[^"]*"', attr, tag)
+            if n == 0:
+                tag = tag.replace("<CoSimulation", f"<CoSimulation {attr}", 1)
+        xml = xml[:match.start()] + tag + xml[match.end():]
+        tmp = fmu.with_name(fmu.name + ".tmp")
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                dst.writestr(info, xml.encode("utf-8") if info.filename == "modelDescription.xml" else src.read(info))
+    os.replace(tmp, fmu)
 
 
 def _check_binaries(fmu: Path, builder=pythonfmu.builder) -> None:
@@ -287,8 +344,10 @@ def check_fmi_version(fmi_version) -> int:
     return int(fmi_version)
 
 
-def _build_model(model: str, module: str, n_links, n_segments, discretization, out_dir, fmi_version=2) -> Path:
-    """Build ``<model>_<tag>[_fmi3].fmu`` from the slave module ``fmu_src.slaves.<module>``."""
+def _build_model(model: str, module: str, n_links, n_segments, discretization, out_dir, fmi_version=2,
+                 scalar_elements=False) -> Path:
+    """Build ``<model>_<tag>[_fmi3].fmu`` from the slave module ``fmu_src.slaves.<module>``
+    (``scalar_elements``: the FMI 3.0 twin for systems, ``<model>_<tag>_fmi3_scalar.fmu``)."""
     check_topology(n_links, n_segments, discretization)
     fmi_version = check_fmi_version(fmi_version)
     name = f"{model}_{topology_tag(n_links, n_segments, discretization)}{fmi_suffix(fmi_version)}"
@@ -296,7 +355,30 @@ def _build_model(model: str, module: str, n_links, n_segments, discretization, o
     script = _SLAVE_TEMPLATE.format(model=model, module=module, n_links=int(n_links),
                                     n_segments=int(n_segments), discretization=discretization, fmi=fmi_version,
                                     imports=imports, preamble=preamble, bases=bases)
+    if scalar_elements:
+        name += SCALAR_SUFFIX
+        script += "    SCALAR_ELEMENTS = True  # one Float64 per array element (fmu_src.slaves._fmi3)\n"
     return _build(name, script, Path(out_dir), fmi_version)
+
+
+#: What the FMI 3.0 twins inside the FMI 3.0 systems add to their names: their arrays are one
+#: Float64 per element, named as in FMI 2.0 (``phi[1,2]``), which is what an SSP 1.0 system (no
+#: arrays) can bind and connect (docs/interop.md, "FMI 3.0 systems in other SSP hosts").
+SCALAR_SUFFIX = "_scalar"
+
+
+def build_system_twins(n_links: int, n_segments: int, discretization: str, out_dir, reuse: bool = False) -> dict:
+    """The FMI 3.0 plant and controller of the FMI 3.0 systems, with scalar elements
+    (``FlexibleArm_<tag>_fmi3_scalar.fmu``, ``EnergyController_<tag>_fmi3_scalar.fmu``):
+    ``{"plant": path, "controller": path}``; ``reuse`` keeps those already in ``out_dir``."""
+    tag = topology_tag(n_links, n_segments, discretization)
+    out = {}
+    for key, model, module in (("plant", "FlexibleArm", "flexible_arm"),
+                               ("controller", "EnergyController", "energy_controller")):
+        path = Path(out_dir) / f"{model}_{tag}{fmi_suffix(3)}{SCALAR_SUFFIX}.fmu"
+        out[key] = path if reuse and path.exists() else _build_model(
+            model, module, n_links, n_segments, discretization, out_dir, 3, scalar_elements=True)
+    return out
 
 
 def build_plant(n_links: int = 2, n_segments: int = 4, discretization: str = "paper",
@@ -356,9 +438,18 @@ def default_parameters(fmu) -> dict:
     return out
 
 
+#: The communication step each system proposes to a fixed-step host with Jacobi coupling
+#: (OMSimulator's annotation, s): the largest at which that scheme stayed passive holding a
+#: pose (docs/coupling.md: 5e-6 s for the torque exchange; the interface scheme at every step
+#: scanned, 1e-4 to 0.1 s).
+SYSTEM_STEPS = {"torque": 5e-6, "interface": 1e-3}
+
+
 def write_system(plant_fmu, controller_fmu, n_links: int, n_segments: int, path,
-                 plant_parameters=None, controller_parameters=None, stop_time=None, kind: str = "torque"):
-    """Write the closed loop as an SSP 1.0 package at ``path``.
+                 plant_parameters=None, controller_parameters=None, stop_time=None, kind: str = "torque",
+                 step_size=None):
+    """Write the closed loop as an SSP 1.0 package at ``path``; ``step_size`` (s) is the step it
+    proposes to a fixed-step host (default :data:`SYSTEM_STEPS` of ``kind``).
 
     Component order (a Gauss-Seidel master steps in it): plant first for ``torque``
     (the controller then sees the plant's new state); controller first for
@@ -375,7 +466,8 @@ def write_system(plant_fmu, controller_fmu, n_links: int, n_segments: int, path,
         components=comps,
         parameters={"plant": {**default_parameters(plant_fmu), **(plant_parameters or {})},
                     "controller": {**default_parameters(controller_fmu), **(controller_parameters or {})}},
-        connections=system_connections(n_links, n_segments, kind), stop_time=stop_time)
+        connections=system_connections(n_links, n_segments, kind), stop_time=stop_time,
+        step_size=SYSTEM_STEPS.get(kind) if step_size is None else step_size)
     return write_ssp(system, path)
 
 
@@ -399,6 +491,13 @@ def build_system(n_links: int = 2, n_segments: int = 4, discretization: str = "p
     if not (reuse and ctrl.exists()):
         ctrl = build_controller(n_links, n_segments, discretization, out_dir, fmi_version)
     suffix = ("" if kind == "torque" else f"_{kind}") + fmi_suffix(fmi_version)
-    ssp = write_system(plant, ctrl, n_links, n_segments, out_dir / f"FlexibleArmSystem_{tag}{suffix}.ssp",
-                       plant_parameters, controller_parameters, stop_time, kind)
-    return {"plant": plant, "controller": ctrl, "ssp": ssp}
+    # FMI 3.0: the system holds the twins with scalar elements, which SSP 1.0 names can address
+    members = {"plant": plant, "controller": ctrl} if fmi_version == 2 else \
+        build_system_twins(n_links, n_segments, discretization, out_dir, reuse=reuse)
+    ssp = write_system(members["plant"], members["controller"], n_links, n_segments,
+                       out_dir / f"FlexibleArmSystem_{tag}{suffix}.ssp", plant_parameters, controller_parameters,
+                       stop_time, kind)
+    out = {"plant": plant, "controller": ctrl, "ssp": ssp}
+    if fmi_version == 3:
+        out.update(system_plant=members["plant"], system_controller=members["controller"])
+    return out
