@@ -20,7 +20,7 @@ the numpy path.
 
 The model is passed as the tuple made by :func:`model_data`, the held inputs as
 the tuple made by :func:`input_data`; the state layout is the plant's
-(``y = [q, dq, tau_f, W_in, W_damp, W_fric, W_if_ref, W_if_damp]``).
+(``y = [q, dq, tau_f, W_in, W_damp, W_fric, W_if_ref, W_if_damp, I_if]``).
 """
 from __future__ import annotations
 
@@ -549,6 +549,17 @@ def _rhs(t, y, out, md, u, ws):
     out[iw + 2] = P_fric
     out[iw + 3] = P_ref
     out[iw + 4] = P_ifd
+    # I_if: the interface springs' generalized forces on the bars' absolute angles, integrated so
+    # that the torques they applied over a step are known exactly (bar m of link i feels the
+    # forces on every tip outboard of it; ArmModel._tip_forces_on_bars)
+    Fx = 0.0
+    Fy = 0.0
+    for i in range(n - 1, -1, -1):
+        if itf_on:
+            Fx += fx[i]
+            Fy += fy[i]
+        for m in range(i * N, (i + 1) * N):
+            out[iw + 5 + m] = bar_length[m] * (c[m] * Fy - s[m] * Fx)
     return True
 
 

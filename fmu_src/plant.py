@@ -4,14 +4,20 @@
 communication step with the inputs held constant (zero-order hold), which is
 what a co-simulation slave does. The state vector is::
 
-    y = [q (n_q), dq (n_q), tau_f (n_links), W_in, W_damp, W_fric, W_if_ref, W_if_damp]
+    y = [q (n_q), dq (n_q), tau_f (n_links), W_in, W_damp, W_fric, W_if_ref, W_if_damp,
+         I_if (n_links * n_segments)]
 
 The three work terms are integrated *with* the state, under the same error
 control, so the ledger ``E(t) - E(0) = W_in - W_damp - W_fric`` (with
 ``E = E_kin + E_el + E_fric + E_grav``) closes to the integrator's tolerance.
 With :class:`InterfaceSprings` their force on the arm is part of ``W_in``, and
 their own ledger is ``U_if(t) - U_if(0) = W_if_ref - W_if_damp - W_if_arm``
-(``W_if_arm`` the part of ``W_in`` they did).
+(``W_if_arm`` the part of ``W_in`` they did). ``I_if`` is the impulse (N m s) of the
+interface springs' generalized forces on the bars' absolute angles, integrated with the
+state: its change over a communication step, divided by the step, gives the joint torques
+``tau_if`` and lumped moments ``M_if`` the springs applied on average over that step
+(:meth:`PlantSimulator.interface_torques`), whose integral over the step is exact up to the
+integrator's tolerance (a sample at the step's end would not be: the springs are stiff).
 """
 from __future__ import annotations
 
@@ -374,6 +380,7 @@ class PlantSimulator:
         self._sl_dq = slice(nq, 2 * nq)
         self._sl_tf = slice(2 * nq, 2 * nq + n)
         self._i_w = 2 * nq + n
+        self._sl_imp = slice(self._i_w + 5, self._i_w + 5 + n * params.n_segments)
         self.inputs = PlantInputs.zeros(n, params.n_segments)
         self._first_step = None
         self.compiled = _compiled.AVAILABLE if compiled is None else bool(compiled)
@@ -385,7 +392,7 @@ class PlantSimulator:
         self._md = _compiled.model_data(self.model, params) if self.compiled else None
         #: BDF5's history (the backward differences of the solution), carried from one step to
         #: the next; its first entry is 0 while there is none.
-        self._history = np.zeros(_compiled.bdf_carry_size(2 * nq + n + 5))
+        self._history = np.zeros(_compiled.bdf_carry_size(self._sl_imp.stop))
         #: Work counters of the compiled integrators, :data:`fmu_src.compiled.STATS` (int64).
         self.stats = np.zeros(len(_compiled.STATS), np.int64)
         self._u_data = self._u_data_of = None
@@ -402,7 +409,7 @@ class PlantSimulator:
         dtheta0 = np.zeros(n) if dtheta0 is None else np.asarray(dtheta0, float)
         phi0 = np.zeros((n, N)) if phi0 is None else np.asarray(phi0, float)
         dphi0 = np.zeros((n, N)) if dphi0 is None else np.asarray(dphi0, float)
-        y = np.zeros(self._i_w + 5)
+        y = np.zeros(self._sl_imp.stop)
         y[self._sl_q] = m.coordinates_from(theta0, phi0)
         y[self._sl_dq] = m.coordinates_from(dtheta0, dphi0)
         if not np.all(np.isfinite(y)):
@@ -410,6 +417,9 @@ class PlantSimulator:
         self.t = float(t0)
         self.y = y
         self.anchor_path = None
+        #: The average over the last step of the interface springs' generalized forces on the bars'
+        #: absolute angles (N m, (n_links * n_segments,)); zero before the first step.
+        self.interface_average = np.zeros(n * N)
         self.E0 = self.stored_energy()
         self._first_step = None
         if hasattr(self, "_history"):
@@ -444,8 +454,11 @@ class PlantSimulator:
             f = -u.interface.K[:, None] * (pos - a) - u.interface.C[:, None] * rel
             out[self._i_w + 3] = float(np.sum(f * da))                               # W_if_ref
             out[self._i_w + 4] = float(np.sum(u.interface.C[:, None] * rel * rel))  # W_if_damp
+            beta = (self.model.T @ q)[p.n_links:]
+            out[self._sl_imp] = self.model._tip_forces_on_bars(np.cos(beta), np.sin(beta), f)  # I_if
         else:
             out[self._i_w + 3] = out[self._i_w + 4] = 0.0
+            out[self._sl_imp] = 0.0
         ddq, P_in, P_damp = self.model.forward_dynamics(q, dq, u.tau, u.M, u.F_tip, -tau_f, f)
         dtau_f, P_fric = friction_terms(tau_f, dq[:p.n_links], p.tau_S, p.tau_C, p.v_s, p.k_f)
         out[self._sl_q] = dq
@@ -520,8 +533,10 @@ class PlantSimulator:
         itf = u.interface if u.interface is not None and u.interface.active() else None
         if itf is not None and previous is not None:
             u = PlantInputs(u.tau, u.M, u.F_tip, itf.continued_from(previous, self.t, h))
+        impulse = self.y[self._sl_imp].copy()
         self._integrate(h, u)
         self.anchor_path = u.interface if itf is not None else None
+        self.interface_average = (self.y[self._sl_imp] - impulse) / h
 
     def _integrate(self, h: float, u: PlantInputs) -> None:
         if self.method is None:
@@ -660,6 +675,21 @@ class PlantSimulator:
         return self.stored_energy(led) - self.E0 - (led["W_in"] - led["W_damp"] - led["W_fric"])
 
     # ---------------------------------------------------------------- outputs
+    def interface_torques(self):
+        """``(tau_if (n_links,), M_if (n_links, n_segments))`` (N m): the joint torques and lumped
+        moments the interface springs applied, averaged over the last step (impulse / step);
+        zero before the first step and without interface springs.
+
+        They are the inputs ``tau`` and ``M`` that would do the same work on the arm as the
+        springs' tip forces (``sum_i J_i^T f_i``, mapped as the controller maps its law:
+        ``M_ij = sum_{k>=j} Q_Phi_ik``)."""
+        n, N = self.params.n_links, self.params.n_segments
+        Qz = np.zeros(self.n_q)
+        Qz[n:] = self.interface_average
+        Q = self.model.T.T @ Qz
+        Q_Phi = Q[n:].reshape(n, N)
+        return Q[:n].copy(), np.cumsum(Q_Phi[:, ::-1], axis=1)[:, ::-1].copy()
+
     def outputs(self) -> dict:
         """Every contract output at the current state, as arrays (SI units)."""
         m, p = self.model, self.params
@@ -675,5 +705,6 @@ class PlantSimulator:
             "y_tip": tips[:, 1],
             "tau_f": self.tau_f.copy(),
         }
+        out["tau_if"], out["M_if"] = self.interface_torques()
         out.update(ledger)
         return out

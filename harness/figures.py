@@ -10,6 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from fmu_src.model import ArmModel  # noqa: E402
+from harness.verification import checks as ck  # noqa: E402
 
 
 def _poses(result, params, n_poses=11):
@@ -72,11 +73,16 @@ def scenario_figures(result, scenario, out_dir) -> list[Path]:
               "joint angle (deg)", "joint angles")
     time_plot("spring_angles.png", [(np.degrees(result[f"plant.phi[{i},{j}]"]), f"phi_{i}{j}") for i, j in springs],
               "spring angle (deg)", "spring deformations", small_legend=True)
-    # Figures 4 and 8: joint torques and lumped moments.
-    time_plot("joint_torques.png", [(result[f"controller.tau[{i}]"], f"tau_{i}") for i in (1, 2)],
-              "joint torque (N m)", "joint torques")
-    time_plot("lumped_moments.png", [(result[f"controller.M[{i},{j}]"], f"M_{i}{j}") for i, j in springs],
-              "lumped moment (N m)", "lumped moments", small_legend=True)
+    # Figures 4 and 8: the joint torques and lumped moments that acted on the arm. In an interface
+    # system those are the plant's interface springs' (averaged over each step); the controller's
+    # tau and M there are its law at its sample, applied to nothing, and are not drawn.
+    applied = lambda name: ck.applied_torque(result, name)  # noqa: E731
+    src = "plant.tau_if" if ck.uses_interface_springs(result) else "controller.tau"
+    time_plot("joint_torques.png", [(applied(f"tau[{i}]"), f"{src}[{i}]") for i in (1, 2)],
+              "joint torque on the arm (N m)", "joint torques applied")
+    src = src.replace("tau", "M")
+    time_plot("lumped_moments.png", [(applied(f"M[{i},{j}]"), f"{src}[{i},{j}]") for i, j in springs],
+              "lumped moment on the arm (N m)", "lumped moments applied", small_legend=True)
 
     # Figure 5: friction torque against joint speed.
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.8))

@@ -237,11 +237,13 @@ def summarize(result, scenario: Scenario, run_time: float, extra: dict | None = 
                      r[f"plant.y_tip[{i}]"] - r[f"controller.y_des[{i}]"])
         s.setdefault("max_tip_error_m", {})[f"link {i}"] = float(e.max())
         s.setdefault("rms_tip_error_m", {})[f"link {i}"] = float(np.sqrt(np.mean(e ** 2)))
-    s["peak_joint_torque_Nm"] = {f"tau[{i}]": float(np.abs(r[f"controller.tau[{i}]"]).max()) for i in (1, 2)}
-    s["peak_lumped_moment_Nm"] = {f"M[{i},{j}]": float(np.abs(r[f"controller.M[{i},{j}]"]).max())
+    from harness.verification import checks as ck
+    # the torques that acted on the arm: the controller's in a torque system, the plant's interface
+    # springs' (tau_if, M_if) in an interface system (ck.applied_torque)
+    s["peak_joint_torque_Nm"] = {f"tau[{i}]": float(np.abs(ck.applied_torque(r, f"tau[{i}]")).max()) for i in (1, 2)}
+    s["peak_lumped_moment_Nm"] = {f"M[{i},{j}]": float(np.abs(ck.applied_torque(r, f"M[{i},{j}]")).max())
                                   for i in (1, 2) for j in range(1, N + 1)}
     s["friction_work_J"] = float(r["plant.W_fric"][-1])
-    from harness.verification import checks as ck
     created = ck.coupling_energy(r)
     s["coupling_energy_J"] = float(created[-1])
     s["max_abs_coupling_energy_J"] = float(np.abs(created).max())

@@ -78,7 +78,8 @@ TOP_KEYS = ("scenario", "timeout", "fixed", "grid", "sample")
 #: Default time limit of one run (s).
 DEFAULT_TIMEOUT = 600.0
 #: The metrics of each run in ``runs.csv``, from the run's summary (:func:`harness.scenarios.summarize`).
-METRICS = ("max_abs_phi_11_deg", "max_tip_error_m", "coupling_energy_J", "passivity_min_J", "run_time_s")
+METRICS = ("max_abs_phi_11_deg", "max_tip_error_m", "peak_joint_torque_Nm", "coupling_energy_J", "passivity_min_J",
+           "run_time_s")
 #: More columns: whether the passivity observer stayed >= 0 (``check_cosim_passivity``), the
 #: last time recorded (s; below ``stop_time`` for a run that was stopped), and the Dask worker
 #: that ran it (``host:pid``).
@@ -376,6 +377,7 @@ def row_from_summary(summary: dict) -> dict:
     not finite is left out: an empty cell, never ``nan``)."""
     row = {"max_abs_phi_11_deg": summary["max_abs_phi_deg"]["phi[1,1]"],
            "max_tip_error_m": max(summary["max_tip_error_m"].values()),
+           "peak_joint_torque_Nm": max(summary["peak_joint_torque_Nm"].values()),
            "coupling_energy_J": summary["coupling_energy_J"], "passivity_min_J": summary["passivity_min_J"],
            "run_time_s": summary["run_time_s"], "passive": summary["passive"], "end_time_s": summary["stop_time"]}
     return {k: v for k, v in row.items() if isinstance(v, bool) or math.isfinite(v)}

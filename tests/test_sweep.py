@@ -117,7 +117,11 @@ def _metrics_of(csv_path):
     r = read_results(csv_path)
     tip = max(float(np.max(np.hypot(r[f"plant.x_tip[{i}]"] - r[f"controller.x_des[{i}]"],
                                     r[f"plant.y_tip[{i}]"] - r[f"controller.y_des[{i}]"]))) for i in (1, 2))
+    # the torque that acted on the arm: the interface springs' in an interface system
+    src = "plant.tau_if" if "interface" in str(csv_path) else "controller.tau"
+    torque = max(float(np.max(np.abs(r[f"{src}[{i}]"]))) for i in (1, 2))
     return {"max_abs_phi_11_deg": math.degrees(float(np.max(np.abs(r["plant.phi[1,1]"])))), "max_tip_error_m": tip,
+            "peak_joint_torque_Nm": torque,
             "coupling_energy_J": float(ck.coupling_energy(r)[-1]),
             "passivity_min_J": float(np.min(ck.passivity_observer(r))), "end_time_s": float(r["time"][-1])}
 

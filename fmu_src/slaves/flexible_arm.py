@@ -32,6 +32,11 @@ PLANT_OUTPUTS = {
     "U_if": ("J", "energy in the interface springs K_if (0 unless they are used)", "scalar"),
     "W_if_ref": ("J", "work done by the moving interface anchors since t = 0", "scalar"),
     "W_if_damp": ("J", "energy dissipated by the interface dampers C_if since t = 0", "scalar"),
+    # last, so that the value references of the outputs above stay what they were
+    "tau_if": ("N.m", "joint torque the interface springs applied on theta_i, averaged over the last "
+                      "communication step (impulse / step; 0 without interface springs)", "link"),
+    "M_if": ("N.m", "lumped moment the interface springs applied on phi_ij, averaged over the last "
+                    "communication step (impulse / step; 0 without interface springs)", "spring"),
 }
 
 #: Interface inputs: a spring-damper (K_if, C_if) between each link tip and an anchor whose
@@ -165,6 +170,7 @@ class FlexibleArmModel(ModelSlave):
         if p is None:
             return None
         return {"t": p.t, "y": p.y.tolist(), "E0": p.E0, "first_step": p._first_step,
+                "interface_average": p.interface_average.tolist(),
                 "anchor_path": None if p.anchor_path is None else p.anchor_path.to_dict(),
                 "history": p._history.tolist() if p._history[0] == 1.0 else None, "method": p.method}
 
@@ -173,7 +179,8 @@ class FlexibleArmModel(ModelSlave):
             return
         p = self.plant
         ny = 0 if p is None else p.y.size
-        if not isinstance(state, dict) or set(state) != {"t", "y", "E0", "first_step", "anchor_path", "history", "method"}:
+        if not isinstance(state, dict) or set(state) != {"t", "y", "E0", "first_step", "interface_average", "anchor_path",
+                                                    "history", "method"}:
             raise ValueError("the FMU state is not a FlexibleArm plant state")
         y = np.asarray(state["y"], dtype=float)
         if y.shape != (ny,) or not np.all(np.isfinite(y)):
@@ -181,6 +188,9 @@ class FlexibleArmModel(ModelSlave):
         for key in ("t", "E0"):
             if not (isinstance(state[key], (int, float)) and np.isfinite(state[key])):
                 raise ValueError(f"the FMU state's {key} is damaged")
+        avg = np.asarray(state["interface_average"], dtype=float)
+        if avg.shape != (self.N_LINKS * self.N_SEGMENTS,) or not np.all(np.isfinite(avg)):
+            raise ValueError("the FMU state's interface torques are damaged or another topology's")
         dt = state["first_step"]
         if not (dt is None or (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0)):
             raise ValueError("the FMU state's step size is damaged")
@@ -207,6 +217,7 @@ class FlexibleArmModel(ModelSlave):
             return
         p = self.plant
         p.t, p.y, p.E0, p._first_step = state["t"], np.array(state["y"], float), state["E0"], state["first_step"]
+        p.interface_average = np.array(state["interface_average"], float)
         path = state.get("anchor_path")
         p.anchor_path = None if path is None else InterfaceSprings.from_dict(path)
         if p.requested_method == "auto":
@@ -250,6 +261,7 @@ class FlexibleArmModel(ModelSlave):
         v("y_tip")[...] = tips[:, 1]
         for name, value in ledger.items():
             v(name)[...] = value
+        v("tau_if")[...], v("M_if")[...] = self.plant.interface_torques()
 
 
 def __getattr__(name):

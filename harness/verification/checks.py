@@ -166,6 +166,21 @@ def uses_interface_springs(result) -> bool:
                                                  or np.any(_field(result, "U_if", "plant.") != 0)))
 
 
+def applied_torque(result, name: str) -> np.ndarray:
+    """The joint torque or lumped moment ``name`` (``"tau[1]"``, ``"M[2,3]"``) that acted on the
+    arm (N m) per row: the controller's output in a torque system (held over the step that
+    follows it), the plant's ``tau_if`` / ``M_if`` in an ``interface`` system
+    (:func:`uses_interface_springs`: what the plant's interface springs applied, averaged over
+    the step before the row). There the controller's ``tau`` and ``M`` are its law evaluated
+    against the plant's state at its sample, connected to nothing: no torque ever took them."""
+    base, _, index = name.partition("[")
+    if base not in ("tau", "M"):
+        raise ValueError(f"applied_torque: name = {name!r} must be tau[i] or M[i,j]")
+    if uses_interface_springs(result):
+        return _field(result, f"{base}_if[{index}", "plant.")
+    return _field(result, name, "controller.")
+
+
 def interface_ledger_residual(result) -> np.ndarray:
     """For an ``interface`` system (J) per row: ``(E + U_if) - (E + U_if)(0) -
     (W_if_ref - W_damp - W_fric - W_if_damp)``. The springs are inside the plant's
