@@ -89,7 +89,7 @@ def _cmd_simulate(args) -> int:
     from harness.scenarios import run_scenario
 
     overrides = _parse_set(args.set)
-    for name in ("Kc", "Cc", "T_task", "stop_time", "elbow", "discretization", "integrator"):
+    for name in ("Kc", "Cc", "T_task", "stop_time", "elbow", "discretization", "integrator", "tolerance"):
         value = getattr(args, name)
         if value is not None:
             overrides[name] = value
@@ -208,6 +208,9 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--integrator", choices=METHODS, default=None,
                    help="the plant FMU's step integrator (default auto: DOPRI5 or BDF5 from the chain's "
                         "stiffness and the tolerance)")
+    s.add_argument("--tolerance", type=float, default=None,
+                   help="the plant FMU's relative integration tolerance, in (0, 1) (default 1e-8; absolute = "
+                        "tolerance / 100)")
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="plant parameter override")
     s.add_argument("--out", default="results", help="output folder (default ./results)")
     s.add_argument("--quiet", action="store_true", help="no progress display")

@@ -127,6 +127,8 @@ def make_scenario(name: str, **overrides) -> Scenario:
         v = getattr(sc, k)
         if not math.isfinite(v) or v < 0 or (v == 0 and k != "Cc"):
             raise ParameterError(k, v, "must be > 0 and finite" if k != "Cc" else "must be >= 0 and finite")
+    if sc.tolerance >= 1:
+        raise ParameterError("tolerance", sc.tolerance, "must be in (0, 1)")
     return sc
 
 

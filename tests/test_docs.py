@@ -88,3 +88,170 @@ def test_the_command_runs(path, line, workdir):
         return
     res = subprocess.run(shortened(cmd), cwd=workdir, env=ENV, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, f"{path}: {line}\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}"
+
+
+# ------------------------------------------------------------------ docs/reference.md
+REFERENCE = ROOT / "docs" / "reference.md"
+
+
+def _section(text: str, heading: str) -> str:
+    """The part of ``text`` from the line ``heading`` to the next heading of the same level or above."""
+    level = heading.split()[0]
+    start = text.index(heading + "\n")
+    rest = text[start + len(heading) + 1:]
+    ends = [m.start() for m in re.finditer(rf"^#{{1,{len(level)}}} ", rest, re.M)]
+    return rest[:ends[0]] if ends else rest
+
+
+@pytest.fixture(scope="module")
+def fmus_both_versions(fmu_dir, system_2x4):
+    pytest.importorskip("pythonfmu3")
+    from harness.build import build_system
+
+    three = build_system(2, 4, "paper", fmu_dir, reuse=True, fmi_version=3)
+    return {("plant", 2): system_2x4["plant"], ("controller", 2): system_2x4["controller"],
+            ("plant", 3): three["plant"], ("controller", 3): three["controller"]}
+
+
+def test_the_reference_is_what_the_built_fmus_and_the_parser_declare(fmus_both_versions):
+    from harness.reference_doc import render
+
+    expected = render(fmus_both_versions)
+    assert REFERENCE.read_text() == expected, (
+        "docs/reference.md disagrees with the FMUs' model descriptions or the command line: "
+        "run `python -m harness.reference_doc`")
+
+
+def test_the_reference_lists_every_variable_of_the_model_descriptions(fmus_both_versions):
+    """Read directly from the model descriptions (not through the generator): every variable of
+    both versions, with its unit and start value, is a row of the model's table."""
+    from fmpy import read_model_description
+
+    text = REFERENCE.read_text()
+    for (kind, version), path in fmus_both_versions.items():
+        md = read_model_description(str(path))
+        table = _section(text, f"### {'Plant' if kind == 'plant' else 'Controller'}: `{md.modelName}`")
+        rows = {m.group(1): m.group(0) for m in re.finditer(r"^\| `([A-Za-z_0-9]+)(?:\[[ij,]+\])?` \|.*$", table, re.M)}
+        for v in md.modelVariables:
+            if v.causality == "independent":
+                continue
+            base = v.name.split("[")[0]
+            assert base in rows, f"{md.modelName} (FMI {version}): {v.name} is not in docs/reference.md"
+            cells = [c.strip() for c in rows[base].strip("|").split(" | ")]
+            assert cells[2] == (v.unit or ""), (v.name, cells)
+            if v.start is not None and v.type != "String":
+                assert float(str(v.start).split()[0]) in [float(x) for x in re.findall(r"[-+0-9.e]+", cells[3])], (v.name, cells)
+
+
+def _help_options(command: str) -> set:
+    res = subprocess.run([sys.executable, "-m", "harness.cli", command, "--help"], cwd=ROOT, env=ENV,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    return set(re.findall(r"(?<![\w-])(--[A-Za-z][\w-]*)", res.stdout)) - {"--help"}
+
+
+@pytest.mark.parametrize("command", ["build", "simulate", "sweep", "cosim", "verify"])
+def test_the_reference_lists_every_option_of_the_help(command):
+    table = _section(REFERENCE.read_text(), f"### `flexarm {command}`")
+    listed = {m for m in re.findall(r"^\| `(--[A-Za-z][\w-]*)`", table, re.M)}
+    assert listed == _help_options(command), f"flexarm {command}: --help and docs/reference.md differ"
+
+
+# ------------------------------------------------------------------ options named in the docs
+def named_options():
+    """``[(file, line number, command, option)]``: every ``--option`` the docs give a ``flexarm``
+    command, in code blocks and inline code (``flexarm simulate ... --step 1e-2``), and the bare
+    ```--option``` spans of a section whose heading names ``flexarm COMMAND`` (or, outside such
+    a section, of a paragraph that names one)."""
+    out = []
+    for path in DOCS:
+        in_block, section = False, None
+        lines = path.read_text().splitlines()
+        for k, line in enumerate(lines):
+            if line.startswith("```"):
+                in_block = not in_block
+                continue
+            if in_block:
+                spans = [re.split(r"\s#(?:\s|$)", line)[0]]
+            else:
+                if line.startswith("#"):
+                    m = re.search(r"`flexarm (\w+)", line)
+                    section = m.group(1) if m else None
+                spans = re.findall(r"`([^`]+)`", line)
+            for span in spans:
+                m = re.search(r"\bflexarm (\w+)\b(.*)", span)
+                bare = not m
+                if m:
+                    command, rest = m.group(1), m.group(2)
+                elif span.startswith("--") and not in_block:
+                    command, rest = section, span
+                    if command is None:  # the paragraph's command, if it names one
+                        k0 = k
+                        while k0 > 0 and lines[k0 - 1].strip():
+                            k0 -= 1
+                        named = re.findall(r"`flexarm (\w+)", " ".join(lines[k0:k + 1]))
+                        command = named[-1] if named else None
+                else:
+                    continue
+                k0 = k  # the paragraph, for an option of another tool
+                while k0 > 0 and lines[k0 - 1].strip():
+                    k0 -= 1
+                k1 = k
+                while k1 + 1 < len(lines) and lines[k1 + 1].strip():
+                    k1 += 1
+                for option in re.findall(r"(?<![\w-])(--[A-Za-z][\w-]*)", rest):
+                    out.append((str(path.relative_to(ROOT)), k + 1, command, option, bare,
+                                " ".join(lines[k0:k1 + 1])))
+    return out
+
+
+#: Options the docs give to other programs, by the word of the paragraph that names the program.
+OTHER_PROGRAMS = {"--enable-shared": "libpython",  # CPython's configure: a shared libpython
+                  "--nthreads": "worker"}  # dask worker's
+
+
+def _other_program(option: str, paragraph: str) -> bool:
+    """Whether ``paragraph`` names a program that takes ``option``: a script of benchmarks/ that
+    declares it, or :data:`OTHER_PROGRAMS`."""
+    if OTHER_PROGRAMS.get(option, "\0") in paragraph:
+        return True
+    for script in (ROOT / "benchmarks").glob("*.py"):
+        if script.stem in paragraph and re.search(rf"add_argument\(\s*[\"']{option}[\"']", script.read_text()):
+            return True
+    return False
+
+
+def test_every_option_the_docs_name_is_accepted_by_the_command_line():
+    from harness.cli import make_parser
+
+    parser = make_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    found = named_options()
+    assert len(found) > 30, found
+    bad = []
+    for path, line, command, option, bare, paragraph in found:
+        if bare and _other_program(option, paragraph):
+            continue
+        if command is None:
+            if not any(option in p._option_string_actions for p in sub.choices.values()):
+                bad.append(f"{path}:{line}: {option} is an option of no flexarm command (nor of a program "
+                           "the paragraph names)")
+        elif command not in sub.choices:
+            bad.append(f"{path}:{line}: flexarm {command} is not a command")
+        elif option not in sub.choices[command]._option_string_actions:
+            bad.append(f"{path}:{line}: flexarm {command} has no option {option}")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_sweep_guides_simulate_options_are_simulate_options():
+    """docs/sweep.md lists the sweep keys that are `flexarm simulate` options; each is one."""
+    from harness.cli import make_parser
+
+    text = (ROOT / "docs" / "sweep.md").read_text()
+    m = re.search(r"The options are those of `flexarm simulate` \(([^)]*)\)", text)
+    assert m, "docs/sweep.md no longer lists the simulate options"
+    names = re.findall(r"`(\w+)`", m.group(1))
+    sub = next(a for a in make_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    accepted = sub.choices["simulate"]._option_string_actions
+    assert len(names) >= 10 and all("--" + n.replace("_", "-") in accepted for n in names), \
+        [n for n in names if "--" + n.replace("_", "-") not in accepted]
