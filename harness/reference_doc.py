@@ -26,10 +26,14 @@ OUTPUT_FILES = [
         ("`FlexibleArm_<n>x<N>.fmu`", "the plant FMU (FMI 2.0; `_fmi3` before `.fmu` for the FMI 3.0 twin)"),
         ("`EnergyController_<n>x<N>.fmu`", "the controller FMU"),
         ("`FlexibleArmSystem_<n>x<N>.ssp`", "the closed loop with torques exchanged (`controller.tau` -> "
-                                            "`plant.tau`, `controller.M` -> `plant.M`), the controller at rest "
-                                            "(`trajectory` = 0)"),
-        ("`FlexibleArmSystem_<n>x<N>_interface.ssp`", "the closed loop with the virtual springs handed across "
-                                                      "(`K_if`, `C_if` and the anchors' state)"),
+                                            "`plant.tau`, `controller.M` -> `plant.M`), with the FMUs' defaults: "
+                                            "the controller holds the pose the arm starts in (`trajectory` = 0, "
+                                            "`theta_hold` = `theta0` = 0), so nothing moves until parameters are "
+                                            "set (`flexarm simulate` writes the scenario's own systems into "
+                                            "`fmus/`)"),
+        ("`FlexibleArmSystem_<n>x<N>_interface.ssp`", "the same closed loop with the virtual springs handed across "
+                                                      "(`K_if`, `C_if` and the anchors' state), the plant's "
+                                                      "`tau_if`, `M_if` the torques they applied"),
     ]),
     ("flexarm simulate", [
         ("`results.csv`", "`time`, then every output of both FMUs as `plant.<variable>` and "
@@ -46,7 +50,8 @@ OUTPUT_FILES = [
         ("`joint_torques.png`, `lumped_moments.png`", "the joint torques and lumped moments that acted on the "
                                                       "arm (N m) over time, as in `summary.json`"),
         ("`friction.png`", "friction torque against joint speed, per joint"),
-        ("`fmus/`", "the two FMUs and the system `.ssp` with the scenario's parameters"),
+        ("`fmus/`", "the two FMUs and the system `.ssp` of the run's coupling with the scenario's parameters "
+                    "(`FlexibleArmSystem_2x4.ssp` or `FlexibleArmSystem_2x4_interface.ssp`)"),
     ]),
     ("flexarm cosim", [
         ("`results.csv`", "`time`, then every Real output of every element as `ELEMENT.VARIABLE`"),
