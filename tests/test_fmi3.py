@@ -250,3 +250,43 @@ def test_bad_input_is_refused_and_the_host_goes_on(systems, tmp_path):
         assert fmu.get(["L[1]"])[0] == 0.5
     with _instance(systems, 3, tmp_path, "controller") as fmu, pytest.raises(FMUError, match="refused"):
         fmu.initialize({"L": [-1.0, 0.5]})
+
+
+def test_the_interface_torques_in_both_versions_and_through_an_fmu_state(systems, tmp_path):
+    """``tau_if`` and ``M_if`` (what the interface springs applied, averaged over the last step)
+    are the plant library's in both versions, and an FMU state brings back those of its step."""
+    from fmu_src.model import ArmModel
+    from fmu_src.parameters import ArmParameters
+    from fmu_src.plant import InterfaceSprings, PlantInputs, PlantSimulator
+
+    p = ArmParameters(n_links=2, n_segments=4)
+    theta0 = [0.3, -0.5]
+    tips = ArmModel(p).tip_positions(ArmModel(p).coordinates_from(theta0, np.zeros((2, 4))))
+    K, C = np.array([4e5, 4e5]), np.array([1e3, 5e2])
+    a0, v0 = tips + [[0.001, 0.0], [0.0, -0.002]], np.array([[0.1, 0.0], [0.0, 0.05]])
+    inputs = {f"{k}[{i + 1}]": float(v) for i in range(2)
+              for k, v in (("K_if", K[i]), ("C_if", C[i]), ("x_if", a0[i, 0]), ("y_if", a0[i, 1]),
+                           ("vx_if", v0[i, 0]), ("vy_if", v0[i, 1]))}
+    sim = PlantSimulator(p, method="DOPRI5")
+    sim.reset(theta0=theta0)
+    itf = InterfaceSprings(K, C, 0.0, a0, v0, np.zeros((2, 2)))
+    expected = []
+    for _ in range(3):
+        sim.advance(1e-3, PlantInputs(np.zeros(2), np.zeros((2, 4)), interface=itf))
+        expected.append(np.concatenate([t.ravel() for t in sim.interface_torques()]))
+    names = [f"tau_if[{i}]" for i in (1, 2)] + [f"M_if[{i},{j}]" for i in (1, 2) for j in range(1, 5)]
+    for version in (2, 3):
+        with _instance(systems, version, tmp_path) as fmu:
+            fmu.initialize({"theta0[1]": theta0[0], "theta0[2]": theta0[1], "integrator": "DOPRI5"}, start_time=0.0)
+            assert not fmu.get(names).any()  # before the first step
+            got = []
+            for k in range(3):
+                fmu.set(inputs)
+                fmu.do_step(1e-3)
+                got.append(fmu.get(names))
+                if k == 1:
+                    state = fmu.get_state()
+            np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-9)
+            assert np.abs(got[-1]).max() > 0.1
+            fmu.set_state(state)
+            np.testing.assert_array_equal(fmu.get(names), got[1])
