@@ -30,8 +30,10 @@ from fmu_src.trajectory import TRAJECTORIES, Trajectory
 
 #: Outputs: name -> (unit, description, per).
 CONTROLLER_OUTPUTS = {
-    "tau": ("N.m", "joint torque -dU/dtheta_i - dD/d(dtheta_i), to the plant", "link"),
-    "M": ("N.m", "lumped moment -dU/dphi_ij - dD/d(dphi_ij), to the plant", "spring"),
+    "tau": ("N.m", "joint torque -dU/dtheta_i - dD/d(dtheta_i) of the law at its sample, to the plant's tau "
+                   "(with the interface outputs connected instead, the plant's tau_if is what acts)", "link"),
+    "M": ("N.m", "lumped moment -dU/dphi_ij - dD/d(dphi_ij) of the law at its sample, to the plant's M "
+                 "(with the interface outputs connected instead, the plant's M_if is what acts)", "spring"),
     "x_des": ("m", "desired X0 coordinate of the tip of link i", "link"),
     "y_des": ("m", "desired Y0 coordinate of the tip of link i", "link"),
     "U_c": ("J", "virtual potential U of eq. 13", "scalar"),
