@@ -255,3 +255,27 @@ def test_the_sweep_guides_simulate_options_are_simulate_options():
     accepted = sub.choices["simulate"]._option_string_actions
     assert len(names) >= 10 and all("--" + n.replace("_", "-") in accepted for n in names), \
         [n for n in names if "--" + n.replace("_", "-") not in accepted]
+
+
+def test_the_reference_names_the_files_and_keys_a_simulate_run_writes(workdir):
+    """The output files the reference lists for `flexarm simulate` are those a run writes, and
+    the summary.json keys it names are the summary's (the settings aside)."""
+    run = workdir / "straight"
+    if not (run / "summary.json").exists():  # the README's run, unless only this test was selected
+        cmd = shortened(["flexarm", "simulate", "straight", "--coupling", "interface-gauss-seidel", "--step", "1e-2",
+                         "--out", "straight"])
+        res = subprocess.run(cmd, cwd=workdir, env=ENV, capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stderr
+    text = _section(_section(REFERENCE.read_text(), "## Output files"), "### `flexarm simulate`")
+    rows = re.findall(r"^\| (.+?) \| (.+) \|$", text, re.M)[2:]  # past the header and its rule
+    listed = {name.rstrip("/") for first, _ in rows for name in re.findall(r"`([^`]+)`", first)}
+    assert listed == {p.name for p in run.iterdir()}
+    import json
+
+    summary = json.loads((run / "summary.json").read_text())
+    described = dict(rows)["`summary.json`"]
+    named = set(re.findall(r"`([A-Za-z_]+)`", described))
+    assert named - {"error", "failed_at_s"} <= set(summary), named - set(summary)  # those two: failed runs only
+    settings = {"scenario", "n_links", "n_segments", "discretization", "Kc", "Cc", "T_task", "elbow", "stop_time",
+                "engine", "step", "coupling", "ssp", "tag"}
+    assert set(summary) - settings <= named, set(summary) - settings - named
