@@ -3,7 +3,8 @@
 The FMU variables come from the model descriptions of built FMUs (both FMI versions, read with
 fmpy), the command line from :func:`harness.cli.make_parser`, so the reference says what the
 FMUs and the commands are, not what someone remembered. The output files are described by hand
-(:data:`OUTPUT_FILES`); tests/test_docs.py holds them to what a run writes.
+(:data:`OUTPUT_FILES`); tests/test_docs.py holds those of ``flexarm simulate`` to what a run
+writes.
 
 ``python -m harness.reference_doc`` builds the 2x4 FMUs of both FMI versions into a temporary
 folder (or reads those in ``--fmus DIR``) and writes ``docs/reference.md`` (``--check``: only
