@@ -11,6 +11,7 @@ Python object on fatal, so a further call can crash the host).
 from __future__ import annotations
 
 import ctypes
+import math
 import shutil
 from pathlib import Path
 
@@ -32,7 +33,7 @@ try:
 except ImportError:  # pragma: no cover - FMI 3.0 builds need it, running FMUs does not
     pass
 
-from .package import check_fmu, extract
+from .package import LIMITS, PackageError, describe_fmu, describe_model, extract, library_path, parse_xml
 
 _STATUS = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
 
@@ -48,6 +49,9 @@ def element_names(variable) -> list[tuple[str, int]]:
     if not dims:
         return [(variable.name, 0)]
     shape = tuple(int(d.start) if d.start is not None else int(d.variable.start) for d in dims)
+    if math.prod(shape) > LIMITS.array_elements:  # Python integers: no overflow
+        raise PackageError(f"variable {variable.name!r}: an array of {' x '.join(map(str, shape))} elements, "
+                           f"more than the limit of {LIMITS.array_elements}")
     return [(f"{variable.name}[{','.join(str(k + 1) for k in idx)}]", flat)
             for flat, idx in enumerate(np.ndindex(*shape))]
 
@@ -73,6 +77,11 @@ def _for_this_platform(name: str) -> bool:
     the platform ``linux64``, FMI 3.0 ``x86_64-linux``)."""
     return (not name.startswith("binaries/") or name.startswith(f"binaries/{platform}/")
             or name.startswith(f"binaries/{platform_tuple}/"))
+
+
+def _first_line(exc) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
 
 
 class FMUError(RuntimeError):
@@ -103,18 +112,26 @@ class FMUInstance:
         it is: instances that share it share the FMU's loaded binary (and its FMU states).
     """
 
-    def __init__(self, path, name: str = "fmu", unzip_dir=None):
+    def __init__(self, path, name: str = "fmu", unzip_dir=None, label: str | None = None):
         self.path = Path(path)
         self.name = name
+        self.label = label or self.path.name
         self._own_dir = unzip_dir is None
         if unzip_dir is not None and (Path(unzip_dir) / "modelDescription.xml").is_file():
             self.unzip_dir = str(unzip_dir)
+            description = describe_model(parse_xml(Path(self.unzip_dir) / "modelDescription.xml",
+                                                   f"{self.label}: modelDescription.xml"), self.label)
         else:
-            # an FMU from anyone: its members and model description checked before anything is
-            # extracted (harness.engine.package); this platform's binaries only, the others are never loaded
-            check_fmu(self.path)
-            self.unzip_dir = str(extract(self.path, unzip_dir, include=_for_this_platform))
+            # an FMU from anyone: its members, model description and binary checked before anything
+            # is extracted (harness.engine.package); this platform's binaries only, the others are never loaded
+            description = describe_fmu(self.path, label=self.label)
+            self.unzip_dir = str(extract(self.path, unzip_dir, include=_for_this_platform, label=self.label))
+        # the library loaded below: named by the checked identifier only, and inside the FMU's folder
+        library_path(self.unzip_dir, description)
         self.md = read_model_description(str(Path(self.unzip_dir) / "modelDescription.xml"))
+        if self.md.coSimulation is None or self.md.coSimulation.modelIdentifier != description.model_identifier:
+            raise PackageError(f"{self.label}: modelDescription.xml: the co-simulation modelIdentifier does not "
+                               "read the same twice")
         self.fmi_version = 3 if str(self.md.fmiVersion).startswith("3") else 2
         self._p = "fmi3" if self.fmi_version == 3 else "fmi2"  # prefix of the call names in messages
         # every variable by name, and (FMI 3.0) every array element by its FMI 2.0-style name
@@ -132,15 +149,27 @@ class FMUInstance:
         self.time: float | None = None
         self._dead = False
         self.new_errors: list[str] = []
-        ident = self.md.coSimulation.modelIdentifier
+        ident = description.model_identifier
+        self.slave = None
+        kind = FMU3Slave if self.fmi_version == 3 else FMU2Slave
+        try:
+            self.slave = kind(guid=self.md.guid, unzipDirectory=self.unzip_dir, modelIdentifier=ident,
+                              instanceName=name)
+        except (OSError, AttributeError) as exc:  # the loader's refusal, or a function the library lacks
+            self._remove_files()
+            raise PackageError(f"{self.label}: its binary cannot be loaded here ({_first_line(exc)})") from None
+        try:
+            self._instantiate()
+        except FMUError as exc:
+            self._dead = True
+            self._remove_files()
+            raise PackageError(f"{self.label}: cannot be instantiated: {exc}") from None
+
+    def _instantiate(self) -> None:
         if self.fmi_version == 3:
-            self.slave = FMU3Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir, modelIdentifier=ident,
-                                   instanceName=name)
             self._call("fmi3InstantiateCoSimulation",
                        lambda: self.slave.instantiate(loggingOn=True, logMessage=self._logger3), check_log=False)
             return
-        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir, modelIdentifier=ident,
-                               instanceName=name)
         # fmpy's default logger prints; keep the messages instead (the ctypes
         # objects are kept on self so they outlive the instance).
         self._log_cb = fmi2CallbackLoggerTYPE(self._logger)
@@ -151,6 +180,10 @@ class FMUInstance:
         self._call("fmi2Instantiate",
                    lambda: self.slave.instantiate(loggingOn=True, callbacks=self._callbacks),
                    check_log=False)
+
+    def _remove_files(self) -> None:
+        if self._own_dir:
+            shutil.rmtree(self.unzip_dir, ignore_errors=True)
 
     def real_outputs(self) -> list[str]:
         """The names of the Real outputs, FMI 3.0 arrays element by element (``phi[1,1]``, ...)."""
@@ -376,8 +409,7 @@ class FMUInstance:
                 pass
             self.slave.freeInstance()
         self.slave = None
-        if self._own_dir:
-            shutil.rmtree(self.unzip_dir, ignore_errors=True)
+        self._remove_files()
 
     def __enter__(self):
         return self

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .fmu_instance import FMUError, FMUInstance
+from .fmu_instance import REAL_TYPES, FMUError, FMUInstance
 from .ssp import SystemDescription, read_ssp
 
 COUPLINGS = ("jacobi", "gauss-seidel")
@@ -162,6 +162,8 @@ class Recorder:
 
 def rows_to_result(rows, columns) -> np.ndarray:
     """Rows of floats (one per time point) as a structured array with fields ``columns``."""
+    if not columns:  # a run that stopped before it knew its columns (an FMU that did not instantiate)
+        return np.zeros(0, dtype=[("time", "f8")])
     arr = np.array(rows, float).reshape(-1, len(columns))
     return np.rec.fromarrays(arr.T, dtype=[(c, "f8") for c in columns]).view(np.ndarray)
 
@@ -238,7 +240,8 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
     try:
         try:
             for c in names:
-                fmus[c] = FMUInstance(system.components[c], name=c, unzip_dir=work_dir / c)
+                fmus[c] = FMUInstance(system.components[c], name=c, unzip_dir=work_dir / c,
+                                      label=f"{system.package or system.name}: component {c!r} ({Path(system.components[c]).name})")
             # Connections grouped per (source, destination) pair, with fast readers and writers.
             groups = {}
             for con in system.connections:
@@ -246,6 +249,10 @@ def cosimulate(ssp, stop_time: float, step: float, coupling: str = "gauss-seidel
                     if el not in fmus or var not in fmus[el].variables:
                         raise ValueError(f"connection {con.start_element}.{con.start_connector} -> "
                                          f"{con.end_element}.{con.end_connector}: no variable {el}.{var}")
+                    if fmus[el].variables[var].type not in REAL_TYPES:
+                        raise ValueError(f"connection {con.start_element}.{con.start_connector} -> "
+                                         f"{con.end_element}.{con.end_connector}: {el}.{var} is "
+                                         f"{fmus[el].variables[var].type}; this master connects Real variables")
                 groups.setdefault((con.start_element, con.end_element), ([], []))
                 groups[(con.start_element, con.end_element)][0].append(con.start_connector)
                 groups[(con.start_element, con.end_element)][1].append(con.end_connector)

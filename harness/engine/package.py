@@ -24,6 +24,7 @@ Knows nothing about arms.
 """
 from __future__ import annotations
 
+import errno
 import os
 import re
 import stat
@@ -51,15 +52,27 @@ class Limits:
     ratio: float = 200.0             # for members above ratio_from_bytes
     ratio_from_bytes: int = 1 << 20
     xml_bytes: int = 64 << 20        # 64 MiB per XML file
+    depth: int = 64                  # folders in a member's name
+    name_chars: int = 1024           # characters in a member's name
+    array_elements: int = 1 << 18    # elements of all FMI 3.0 arrays of one FMU together (262,144)
 
 
 LIMITS = Limits()
+#: errno values of a write that failed for want of space (a full disk, a quota, a file size
+#: limit) or of a device error: reported as a failed write, never as a refused package.
+WRITE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO)
 _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 _XML_SUFFIXES = (".xml", ".ssd", ".ssv", ".ssm", ".ssb")
 
 
-def _member_path(package: str, name: str) -> PurePosixPath:
+def _member_path(package: str, name: str, limits: Limits = LIMITS) -> PurePosixPath:
     """The relative path of member ``name``, or :class:`PackageError` if it may not be extracted."""
+    if name.count("/") > limits.depth:
+        raise PackageError(f"{package}: member {name[:60]!r}... is {name.count('/')} folders deep, more than the "
+                           f"limit of {limits.depth}")
+    if len(name) > limits.name_chars:
+        raise PackageError(f"{package}: member {name[:60]!r}... has a name of {len(name)} characters, more than "
+                           f"the limit of {limits.name_chars}")
     if _CONTROL.search(name):
         raise PackageError(f"{package}: member {name!r} has a control character in its name")
     if "\\" in name:
@@ -91,7 +104,7 @@ def check_members(path, limits: Limits = LIMITS, label: str | None = None) -> li
         raise PackageError(f"{label}: {len(infos)} members, more than the limit of {limits.members}")
     seen, total = set(), 0
     for info in infos:
-        rel = str(_member_path(label, info.filename))
+        rel = str(_member_path(label, info.filename, limits))
         if rel in seen:
             raise PackageError(f"{label}: member {info.filename!r} appears twice")
         seen.add(rel)
@@ -135,23 +148,28 @@ def extract(path, dest=None, include=None, limits: Limits = LIMITS, label: str |
         for info in infos:
             if include is not None and not include(info.filename):
                 continue
-            rel = _member_path(label, info.filename)
+            rel = _member_path(label, info.filename, limits)
             target = root.joinpath(*rel.parts)
             if root not in target.parents:  # belt and braces: _member_path already refused it
                 raise PackageError(f"{label}: member {info.filename!r} escapes the package")
             if info.is_dir():
                 target.mkdir(parents=True, exist_ok=True)
                 continue
-            target.parent.mkdir(parents=True, exist_ok=True)
-            for parent in target.parents:
-                if parent == root:
-                    break
-                if parent.is_symlink():
-                    raise PackageError(f"{label}: member {info.filename!r} is below a link")
             try:
+                target.parent.mkdir(parents=True, exist_ok=True)
+                for parent in target.parents:
+                    if parent == root:
+                        break
+                    if parent.is_symlink():
+                        raise PackageError(f"{label}: member {info.filename!r} is below a link")
                 fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
             except FileExistsError:
                 raise PackageError(f"{label}: member {info.filename!r} exists already in {dest}") from None
+            except OSError as exc:
+                if exc.errno in WRITE_ERRNOS:  # the disk, not the package: reported as such
+                    raise
+                raise PackageError(f"{label}: member {info.filename!r} cannot be extracted here "
+                                   f"({exc.strerror or exc})") from None
             written = 0
             try:
                 with os.fdopen(fd, "wb") as out, z.open(info) as src:
@@ -167,6 +185,8 @@ def extract(path, dest=None, include=None, limits: Limits = LIMITS, label: str |
             except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
                 if isinstance(exc, PackageError):
                     raise
+                if isinstance(exc, OSError) and exc.errno in WRITE_ERRNOS:
+                    raise OSError(exc.errno, exc.strerror, str(target)) from None
                 raise PackageError(f"{label}: member {info.filename!r} cannot be read: {exc}") from None
     return dest
 
@@ -184,9 +204,173 @@ def parse_xml(path, label: str, limits: Limits = LIMITS):
         raise PackageError(f"{label}: not well-formed XML ({exc})") from None
 
 
-def check_fmu(path, limits: Limits = LIMITS, label: str | None = None) -> list:
-    """Check an ``.fmu`` without extracting it: its members, and its ``modelDescription.xml``
-    (parsed safely). Returns its variables' names."""
+#: A model identifier is a C identifier (FMI 2.0 and 3.0): it names the binary and its functions.
+C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,199}\Z")
+#: Value references are fmi2ValueReference / fmi3ValueReference: unsigned 32-bit integers.
+VR_MAX = (1 << 32) - 1
+#: The range of each integer type of FMI 2.0 and 3.0 (Enumeration is fmi2Integer / fmi3Int64).
+INT_RANGES = {"Integer": (-(1 << 31), (1 << 31) - 1), "Int8": (-(1 << 7), (1 << 7) - 1),
+              "UInt8": (0, (1 << 8) - 1), "Int16": (-(1 << 15), (1 << 15) - 1), "UInt16": (0, (1 << 16) - 1),
+              "Int32": (-(1 << 31), (1 << 31) - 1), "UInt32": (0, (1 << 32) - 1),
+              "Int64": (-(1 << 63), (1 << 63) - 1), "UInt64": (0, (1 << 64) - 1)}
+REAL_TYPES = ("Real", "Float64", "Float32")
+_FMI3_TYPES = ("Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64",
+               "Boolean", "String", "Binary", "Enumeration", "Clock")
+
+
+@dataclass(frozen=True)
+class Variable:
+    """What a model description declares of one variable (an FMI 3.0 array element gets its array's).
+
+    ``type`` is the FMI type name (``Real``, ``Integer``, ``Float64``, ``Int32``, ...); ``minimum``
+    and ``maximum`` are the declared bounds (None when not declared)."""
+
+    name: str
+    type: str
+    causality: str
+    variability: str
+    minimum: float | None = None
+    maximum: float | None = None
+
+
+@dataclass(frozen=True)
+class FMUDescription:
+    """A checked FMU: its FMI version (2 or 3), model identifier and variables by name (FMI 3.0
+    array elements also by their FMI 2.0-style names, ``phi[1,2]``)."""
+
+    fmi_version: int
+    model_identifier: str
+    variables: dict
+
+
+def _elf_header(data: bytes):
+    """``(class, machine)`` of an ELF header (class 1: 32-bit, 2: 64-bit), or None if it is not one."""
+    if len(data) < 20 or data[:4] != b"\x7fELF" or data[5] not in (1, 2):
+        return None
+    return data[4], int.from_bytes(data[18:20], "little" if data[5] == 1 else "big")
+
+
+def _host_elf():
+    try:
+        with open("/proc/self/exe", "rb") as fh:
+            return _elf_header(fh.read(64))
+    except OSError:
+        return None
+
+
+def _check_binary(label: str, z: zipfile.ZipFile, names: set, fmi_version: int, ident: str) -> None:
+    """The binary a host would load for this platform exists and is a library this host can load."""
+    import fmpy
+
+    folder = fmpy.platform_tuple if fmi_version == 3 else fmpy.platform
+    member = f"binaries/{folder}/{ident}{fmpy.sharedLibraryExtension}"
+    if member not in names:
+        raise PackageError(f"{label}: member {member!r}: missing (the FMU has no binary for this platform)")
+    host = _host_elf()
+    if host is None:  # not an ELF host (macOS, Windows): the loader's own error will do
+        return
+    with z.open(member) as fh:
+        found = _elf_header(fh.read(64))
+    if found is None:
+        raise PackageError(f"{label}: member {member!r}: not a shared library (no ELF header)")
+    if found[0] != host[0]:
+        raise PackageError(f"{label}: member {member!r}: a {32 if found[0] == 1 else 64}-bit library; this host "
+                           f"is {32 if host[0] == 1 else 64}-bit")
+    if found[1] != host[1]:
+        raise PackageError(f"{label}: member {member!r}: built for another processor (ELF machine {found[1]}, "
+                           f"this host {host[1]})")
+
+
+def _number(text):
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        return None
+    return value
+
+
+def describe_model(root, label: str, limits: Limits = LIMITS) -> FMUDescription:
+    """Check a parsed ``modelDescription.xml`` (``root``) of an FMU a host will run:
+    FMI 2.0 or 3.0, a co-simulation interface, a model identifier that is a C identifier, value
+    references that are unsigned 32-bit integers, FMI 3.0 array sizes computed exactly and at most
+    ``limits.array_elements`` elements in all. :class:`PackageError` (one line) otherwise."""
+    md = f"{label}: member 'modelDescription.xml'"
+    version = str(root.get("fmiVersion") or "")
+    if version.startswith("2."):
+        fmi_version = 2
+    elif version.startswith("3."):
+        fmi_version = 3
+    else:
+        raise PackageError(f"{md}: fmiVersion {version!r}: FMI 2.0 and 3.0 co-simulation FMUs are supported")
+    cs = root.find("CoSimulation")
+    if cs is None:
+        what = "model exchange only" if root.find("ModelExchange") is not None else "no CoSimulation element"
+        raise PackageError(f"{md}: not a co-simulation FMU ({what})")
+    ident = cs.get("modelIdentifier") or ""
+    if not C_IDENTIFIER.match(ident):
+        raise PackageError(f"{md}: modelIdentifier {ident[:80]!r} is not a C identifier (it names the binary)")
+    elements = root.find("ModelVariables")
+    declared = [] if elements is None else list(elements)
+    if fmi_version == 2:
+        declared = [sv for sv in declared if sv.tag == "ScalarVariable"]
+    else:
+        declared = [sv for sv in declared if sv.tag in _FMI3_TYPES]
+    starts = {}
+    for sv in declared:
+        name = sv.get("name") or ""
+        vr = sv.get("valueReference")
+        if vr is None or not vr.isdigit() or int(vr) > VR_MAX:
+            raise PackageError(f"{md}: variable {name[:80]!r}: valueReference {vr!r} is not an unsigned "
+                               "32-bit integer")
+        starts[int(vr)] = sv.get("start")
+    variables, n_elements = {}, 0
+    for sv in declared:
+        name = sv.get("name") or ""
+        if fmi_version == 2:
+            kind = next((c for c in sv if c.tag in ("Real", "Integer", "Boolean", "String", "Enumeration")), None)
+            if kind is None:
+                raise PackageError(f"{md}: variable {name[:80]!r} has no type element")
+            vtype, bounds = kind.tag, kind
+        else:
+            vtype, bounds = sv.tag, sv
+        info = Variable(name, vtype, sv.get("causality", "local"), sv.get("variability", "continuous"),
+                        _number(bounds.get("min")), _number(bounds.get("max")))
+        variables[name] = info
+        dims = sv.findall("Dimension") if fmi_version == 3 else []
+        if not dims:
+            continue
+        shape = []
+        for d in dims:
+            text = d.get("start")
+            if text is None and (d.get("valueReference") or "").isdigit():
+                text = starts.get(int(d.get("valueReference")))  # a structural parameter's start
+            if text is None or not text.strip().isdigit() or int(text) < 1:
+                raise PackageError(f"{md}: variable {name[:80]!r}: Dimension {text!r} is not a size >= 1")
+            shape.append(int(text))
+        size = 1
+        for n in shape:  # Python integers: no overflow, however large the sizes
+            size *= n
+            if size > limits.array_elements:
+                break
+        n_elements += size
+        if n_elements > limits.array_elements:
+            raise PackageError(f"{md}: variable {name[:80]!r}: arrays of "
+                               f"{' x '.join(str(n) for n in shape)} elements, more than the limit of "
+                               f"{limits.array_elements} array elements per FMU")
+        import numpy as np
+
+        for idx in np.ndindex(*shape):
+            el = f"{name}[{','.join(str(k + 1) for k in idx)}]"
+            variables[el] = Variable(el, *(getattr(info, f) for f in ("type", "causality", "variability",
+                                                                      "minimum", "maximum")))
+    return FMUDescription(fmi_version, ident, variables)
+
+
+def describe_fmu(path, limits: Limits = LIMITS, label: str | None = None, binary: bool = True) -> FMUDescription:
+    """Check an ``.fmu`` without extracting it: its members (:func:`check_members`), its
+    ``modelDescription.xml`` (parsed safely, :func:`describe_model`) and, if ``binary``, that the
+    library a host would load for this platform is there and fits this host (an ELF library of
+    this host's class and processor, on Linux). Returns its :class:`FMUDescription`."""
     label = label or Path(path).name
     infos = check_members(path, limits, label)
     names = {i.filename for i in infos}
@@ -199,37 +383,54 @@ def check_fmu(path, limits: Limits = LIMITS, label: str | None = None) -> list:
         md = Path(tmp) / "modelDescription.xml"
         md.write_bytes(z.read(info))
         root = parse_xml(md, f"{label}: modelDescription.xml", limits)
-    variables = root.find("ModelVariables")
-    if variables is None:
-        return []
-    names = []
-    for sv in variables:
-        names.append(sv.get("name"))
-        # an FMI 3.0 array with fixed dimensions: its elements too, named as FMI 2.0 scalars (phi[1,2])
-        dims = [d.get("start") for d in sv.findall("Dimension")]
-        if dims and all(d is not None and d.isdigit() and 0 < int(d) <= limits.xml_bytes for d in dims):
-            import numpy as np
+        description = describe_model(root, label, limits)
+        if binary:
+            _check_binary(label, z, names, description.fmi_version, description.model_identifier)
+    return description
 
-            shape = tuple(int(d) for d in dims)
-            if int(np.prod(shape)) <= limits.xml_bytes:
-                names += [f"{sv.get('name')}[{','.join(str(k + 1) for k in idx)}]" for idx in np.ndindex(*shape)]
-    return names
+
+def check_fmu(path, limits: Limits = LIMITS, label: str | None = None) -> list:
+    """Check an ``.fmu`` as :func:`describe_fmu` does; returns its variables' names (FMI 3.0 array
+    elements too, named as FMI 2.0 scalars: ``phi[1,2]``)."""
+    return list(describe_fmu(path, limits, label).variables)
+
+
+def library_path(folder, description: FMUDescription) -> Path:
+    """The binary a host loads from the extracted FMU ``folder``: derived only from the checked
+    model identifier, and refused unless it is a file inside ``folder``."""
+    import fmpy
+
+    if not C_IDENTIFIER.match(description.model_identifier or ""):
+        raise PackageError(f"modelIdentifier {description.model_identifier!r} is not a C identifier")
+    plat = fmpy.platform_tuple if description.fmi_version == 3 else fmpy.platform
+    root = Path(folder).resolve()
+    lib = (root / "binaries" / plat / f"{description.model_identifier}{fmpy.sharedLibraryExtension}").resolve()
+    if root not in lib.parents or not lib.is_file():
+        raise PackageError(f"{Path(folder).name}: binary {lib.relative_to(root) if root in lib.parents else lib} "
+                           "is not a file inside the FMU")
+    return lib
+
+
+def resolve_reference(package: str, what: str, source, folder: Path) -> Path:
+    """The file a ``source`` attribute of the package names (``what`` says whose, for messages:
+    ``component 'plant'``, ``a parameter binding of 'plant'``): a relative path, without a URI
+    scheme or ``..``, of a file inside the extracted package ``folder``; :class:`PackageError` else."""
+    if not source:
+        raise PackageError(f"{package}: {what} has no source")
+    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]*:", source):
+        raise PackageError(f"{package}: {what}: source {source!r} is a URI, not a file inside the package")
+    rel = unquote(source)
+    if "\\" in rel or rel.startswith("/") or ".." in [p for p in rel.split("/")] or _CONTROL.search(rel):
+        raise PackageError(f"{package}: {what}: source {source!r} is outside the package")
+    target = (folder / rel).resolve()
+    if folder.resolve() not in target.parents or not target.is_file():
+        raise PackageError(f"{package}: {what}: source {source!r} is not in the package")
+    return target
 
 
 def resolve_source(package: str, component: str, source, folder: Path) -> Path:
     """The file of a component's ``source`` inside the extracted package ``folder``."""
-    if not source:
-        raise PackageError(f"{package}: component {component!r} has no source")
-    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]*:", source):
-        raise PackageError(f"{package}: component {component!r}: source {source!r} is a URI, "
-                           "not a file inside the package")
-    rel = unquote(source)
-    if "\\" in rel or rel.startswith("/") or ".." in [p for p in rel.split("/")]:
-        raise PackageError(f"{package}: component {component!r}: source {source!r} is outside the package")
-    target = (folder / rel).resolve()
-    if folder.resolve() not in target.parents or not target.is_file():
-        raise PackageError(f"{package}: component {component!r}: source {source!r} is not in the package")
-    return target
+    return resolve_reference(package, f"component {component!r}", source, folder)
 
 
 def check_xml_members(folder: Path, package: str, limits: Limits = LIMITS) -> None:

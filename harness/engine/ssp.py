@@ -12,6 +12,7 @@ Gauss-Seidel stepping.
 """
 from __future__ import annotations
 
+import math
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,6 +60,8 @@ class SystemDescription:
     connections : list of Connection
     start_time, stop_time, step_size : float or None
         The default experiment (s).
+    package : str or None
+        The file name of the ``.ssp`` it was read from.
     """
 
     name: str
@@ -68,6 +71,8 @@ class SystemDescription:
     start_time: float | None = 0.0
     stop_time: float | None = None
     step_size: float | None = None
+    #: The file name of the package it was read from (None for a system made in Python).
+    package: str | None = None
 
 
 def write_ssp(system: SystemDescription, path) -> Path:
@@ -128,13 +133,115 @@ def write_ssp(system: SystemDescription, path) -> Path:
 
 
 def _value(pe):
-    for t in ("Real", "Integer", "Boolean", "String"):
+    """``(SSV type, value text)`` of an ``ssv:Parameter``."""
+    for t in ("Real", "Integer", "Boolean", "String", "Enumeration", "Binary"):
         el = pe.find(f"ssv:{t}", NS)
         if el is not None:
-            v = el.get("value")
-            return {"Real": float, "Integer": int, "Boolean": lambda s: s in ("true", "1"),
-                    "String": str}[t](v)
-    raise ValueError(f"parameter {pe.get('name')!r} has no supported value element")
+            return t, el.get("value")
+    raise ValueError("has no value element (ssv:Real, ssv:Integer, ssv:Boolean or ssv:String)")
+
+
+#: The FMI types an SSV value type may be bound to.
+_BINDABLE = {"Real": ("Real", "Float64", "Float32"),
+             "Integer": ("Integer", "Enumeration", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32",
+                         "Int64", "UInt64"),
+             "Boolean": ("Boolean",), "String": ("String",)}
+#: Causalities a parameter binding may set (FMI 2.0 and 3.0).
+SETTABLE = ("parameter", "input", "structuralParameter")
+
+
+def bound_value(var, ssv_type: str, text, fmi_version: int = 2):
+    """The value of ``text`` (an SSV value of ``ssv_type``) for the variable ``var``
+    (:class:`harness.engine.package.Variable`); ``ValueError`` (one line, why) if it does not fit:
+    another type, not a settable parameter or input, not finite, out of the type's range or out
+    of the variable's declared ``min``/``max``."""
+    from .package import INT_RANGES
+
+    if ssv_type not in _BINDABLE:
+        raise ValueError(f"ssv:{ssv_type} values are not supported")
+    if var.type not in _BINDABLE[ssv_type]:
+        raise ValueError(f"an ssv:{ssv_type} value bound to a variable of type {var.type}")
+    if var.causality not in SETTABLE or var.variability == "constant":
+        raise ValueError(f"is {var.variability} {var.causality}, not a parameter or input that can be set")
+    if text is None:
+        raise ValueError(f"ssv:{ssv_type} has no value")
+    if ssv_type == "Boolean":
+        if text.strip() not in ("true", "false", "1", "0"):
+            raise ValueError(f"{text!r} is not a Boolean (true or false)")
+        return text.strip() in ("true", "1")
+    if ssv_type == "String":
+        return text
+    if ssv_type == "Real":
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"{text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise ValueError(f"{text!r} is not finite")
+    else:
+        try:
+            value = int(text.strip(), 10)
+        except ValueError:
+            raise ValueError(f"{text!r} is not an integer") from None
+        kind = var.type if var.type != "Enumeration" else ("Int64" if fmi_version == 3 else "Integer")
+        low, high = INT_RANGES[kind]
+        if not low <= value <= high:
+            raise ValueError(f"{value} is out of the range of {var.type} ({low} to {high})")
+    if var.minimum is not None and value < var.minimum:
+        raise ValueError(f"{text} is below the variable's min = {var.minimum:g}")
+    if var.maximum is not None and value > var.maximum:
+        raise ValueError(f"{text} is above the variable's max = {var.maximum:g}")
+    return value
+
+
+def _binding_parameters(label, cname, binding, folder, description):
+    """``{name: value}`` of one ``ssd:ParameterBinding`` of component ``cname``: its inline
+    ``ssd:ParameterValues`` or the ``.ssv`` file its ``source`` names inside the package."""
+    from .package import PackageError, parse_xml, resolve_reference
+
+    what = f"a parameter binding of component {cname!r}"
+    if binding.get("prefix"):
+        raise PackageError(f"{label}: {what}: prefix {binding.get('prefix')!r} is not supported")
+    if binding.find("ssd:ParameterMapping", NS) is not None:
+        raise PackageError(f"{label}: {what}: parameter mappings are not supported")
+    source = binding.get("source")
+    if source is not None:
+        if binding.get("sourceBase", "SSD") != "SSD":
+            raise PackageError(f"{label}: {what}: sourceBase {binding.get('sourceBase')!r} is not supported")
+        path = resolve_reference(label, what, source, folder)
+        pset = parse_xml(path, f"{label}: member {source!r}")
+        if pset.tag != f"{{{NS['ssv']}}}ParameterSet":
+            raise PackageError(f"{label}: {what}: source {source!r} is not an ssv:ParameterSet")
+        found = pset.findall("ssv:Parameters/ssv:Parameter", NS)
+    else:
+        found = binding.findall("ssd:ParameterValues/ssv:ParameterSet/ssv:Parameters/ssv:Parameter", NS)
+    params = {}
+    for pe in found:
+        pname = pe.get("name")
+        var = description.variables.get(pname)
+        if var is None:
+            raise PackageError(f"{label}: component {cname!r} has no variable {pname!r} (a parameter binding)")
+        try:
+            params[pname] = bound_value(var, *_value(pe), fmi_version=description.fmi_version)
+        except ValueError as exc:
+            raise PackageError(f"{label}: component {cname!r}: parameter {pname!r}: {exc}") from None
+    return params
+
+
+def _check_sources(label, root, folder) -> None:
+    """Every ``source`` attribute of the system (components, parameter bindings and mappings,
+    signal dictionaries, anything else) names a file inside the package."""
+    from .package import PackageError, resolve_reference
+
+    for el in root.iter():
+        tag = el.tag.rpartition("}")[2]
+        for attr, value in el.attrib.items():
+            if attr.rpartition("}")[2] != "source":
+                continue
+            what = f"{tag} {el.get('name')!r}" if el.get("name") else tag
+            if el.get("sourceBase", "SSD") != "SSD":
+                raise PackageError(f"{label}: {what}: sourceBase {el.get('sourceBase')!r} is not supported")
+            resolve_reference(label, what, value, folder)
 
 
 def read_ssp(path, extract_to=None) -> SystemDescription:
@@ -143,9 +250,12 @@ def read_ssp(path, extract_to=None) -> SystemDescription:
 
     Raises :class:`harness.engine.package.PackageError` (one line, naming the member or rule) for a
     package that is refused: unsafe members, XML with a DTD or entities, no ``SystemStructure.ssd``,
-    a component whose source is not an FMU inside the package, a connection to a component or
-    variable that does not exist."""
-    from .package import PackageError, check_fmu, check_xml_members, extract, parse_xml, resolve_source
+    a ``source`` (of a component, a parameter binding, a signal dictionary, ...) that is not a
+    file inside the package, an FMU that is refused (:func:`harness.engine.package.describe_fmu`),
+    a parameter value that does not fit its variable (:func:`bound_value`), a connection to a
+    component or variable that does not exist, into something other than an input, between
+    variables of different types, or into an input that another connection drives already."""
+    from .package import PackageError, describe_fmu, check_xml_members, extract, parse_xml, resolve_source
 
     path = Path(path)
     label = path.name
@@ -159,37 +269,42 @@ def read_ssp(path, extract_to=None) -> SystemDescription:
     elements = None if sysel is None else sysel.find("ssd:Elements", NS)
     if elements is None:
         raise PackageError(f"{label}: SystemStructure.ssd has no ssd:System with ssd:Elements")
+    _check_sources(label, root, folder)
     components, parameters, variables = {}, {}, {}
     for comp in elements.findall("ssd:Component", NS):
         cname = comp.get("name")
         if not cname or cname in components:
             raise PackageError(f"{label}: a component has no name, or its name {cname!r} appears twice")
         fmu = resolve_source(label, cname, comp.get("source"), folder)
-        variables[cname] = set(check_fmu(fmu, label=f"{label}: {fmu.relative_to(folder.resolve()).as_posix()}"))
+        description = describe_fmu(fmu, label=f"{label}: {fmu.relative_to(folder.resolve()).as_posix()}")
+        variables[cname] = description.variables
         components[cname] = fmu
         params = {}
-        for pe in comp.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
-                               "ssv:ParameterSet/ssv:Parameters/ssv:Parameter", NS):
-            try:
-                params[pe.get("name")] = _value(pe)
-            except (TypeError, ValueError) as exc:
-                raise PackageError(f"{label}: component {cname!r}: parameter {pe.get('name')!r}: {exc}") from None
-        unknown = [n for n in params if n not in variables[cname]]
-        if unknown:
-            raise PackageError(f"{label}: component {cname!r} has no variable {unknown[0]!r} (a parameter binding)")
+        for binding in comp.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+            params.update(_binding_parameters(label, cname, binding, folder, description))
         parameters[cname] = params
     if not components:
         raise PackageError(f"{label}: SystemStructure.ssd has no components")
-    connections = []
+    connections, driven = [], {}
     for c in sysel.findall("ssd:Connections/ssd:Connection", NS):
         con = Connection(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
+        text = f"connection {con.start_element}.{con.start_connector} -> {con.end_element}.{con.end_connector}"
         for el, var in ((con.start_element, con.start_connector), (con.end_element, con.end_connector)):
             if el not in components:
-                raise PackageError(f"{label}: connection {con.start_element}.{con.start_connector} -> "
-                                   f"{con.end_element}.{con.end_connector}: no component {el!r}")
+                raise PackageError(f"{label}: {text}: no component {el!r}")
             if var not in variables[el]:
-                raise PackageError(f"{label}: connection {con.start_element}.{con.start_connector} -> "
-                                   f"{con.end_element}.{con.end_connector}: component {el!r} has no variable {var!r}")
+                raise PackageError(f"{label}: {text}: component {el!r} has no variable {var!r}")
+        start, end = variables[con.start_element][con.start_connector], variables[con.end_element][con.end_connector]
+        if end.causality != "input":
+            raise PackageError(f"{label}: {text}: {con.end_element}.{con.end_connector} is {end.causality}, "
+                               "not an input")
+        if _kind(start.type) != _kind(end.type):
+            raise PackageError(f"{label}: {text}: joins a {start.type} to a {end.type}")
+        key = (con.end_element, con.end_connector)
+        if key in driven:
+            raise PackageError(f"{label}: {text}: {con.end_element}.{con.end_connector} is driven twice "
+                               f"(also by {driven[key]})")
+        driven[key] = f"{con.start_element}.{con.start_connector}"
         connections.append(con)
     de = root.find("ssd:DefaultExperiment", NS)
     try:
@@ -197,4 +312,12 @@ def read_ssp(path, extract_to=None) -> SystemDescription:
         stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None
     except ValueError as exc:
         raise PackageError(f"{label}: ssd:DefaultExperiment: {exc}") from None
-    return SystemDescription(root.get("name"), components, parameters, connections, start, stop)
+    if not math.isfinite(start) or (stop is not None and not math.isfinite(stop)):
+        raise PackageError(f"{label}: ssd:DefaultExperiment: startTime and stopTime must be finite")
+    return SystemDescription(root.get("name"), components, parameters, connections, start, stop,
+                             package=label)
+
+
+def _kind(fmi_type: str) -> str:
+    """The kind of value an FMI type holds (Real, Integer, Boolean, String, ...)."""
+    return next((k for k, types in _BINDABLE.items() if fmi_type in types), fmi_type)
