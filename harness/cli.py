@@ -1,44 +1,49 @@
-"""The ``flexarm`` command line: a thin layer over the harness API.
+"""flexarm: co-simulation of planar multilink highly flexible manipulators, checked.
 
-Exit codes: 0 success, 1 checks failed (``verify``), 2 bad input or a refused package,
-3 simulation failed or unstable, 130 interrupted (Ctrl-C; partial results kept). Bad input is
-reported as one line, ``flexarm: error: ...``, never as a Python traceback.
+flexarm builds FMI co-simulation FMUs of a flexible arm (a Hencky bar-chain plant) and its
+energy-based controller, runs the paper's closed-loop scenarios and any SSP 1.0 system on its
+co-simulation master or in libcosim, sweeps parameters on Dask, and verifies the results
+against independent references.
+
+Exit codes: 0 success, 1 checks failed (verify), 2 bad input or a refused package,
+3 simulation failed or unstable, 4 a file could not be written (the disk is full, or another
+write error), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM); partial results are kept when
+a run is interrupted or terminated. Bad input is reported as one line, "flexarm: error: ...",
+before anything is written, never as a Python traceback.
 """
 from __future__ import annotations
 
 import argparse
 import math
 import os
+import signal
 import sys
-import tempfile
 import warnings
-from pathlib import Path
 
-from fmu_src.parameters import DISCRETIZATIONS, ParameterError
-from fmu_src.plant import METHODS
+# Only the standard library and harness.choices here: `flexarm --help` must not wait for the
+# model library (numba, scipy), the FMI engine or Dask; each command imports what it uses.
+from harness.choices import (COUPLINGS, DEFAULT_OUTPUT_INTERVAL, DEFAULT_STEP, DISCRETIZATIONS, MAX_SWEEP_RUNS,
+                             METHODS, SCENARIOS, SCHEMES)
+from harness.engine.signals import Terminated, terminate_as_exception
+from harness.files import describe_write_failure, output_folder, write_failure
+
+#: Exit codes (see the module).
+EXIT_BAD_INPUT, EXIT_FAILED, EXIT_WRITE, EXIT_INTERRUPTED, EXIT_TERMINATED = 2, 3, 4, 130, 143
 
 
 class UsageError(ValueError):
     """Bad input from the command line (a path, a value); the message is one line."""
 
 
-def _output_folder(path: str, option: str = "--out") -> Path:
-    """``path`` as a folder this user can write (created if needed), or :class:`UsageError`."""
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise UsageError(f"{option} {path}: is a file, not a folder")
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=p, prefix=".flexarm_write_test_"):
-            pass
-    except OSError as exc:
-        raise UsageError(f"{option} {path}: cannot write there ({exc.strerror or exc})") from None
-    return p
+def _output_folder(path: str, option: str = "--out"):
+    """``path`` as a folder this user can write (created if needed): call it once the input is checked."""
+    return output_folder(path, option)
 
 
 def _cmd_build(args) -> int:
-    from harness.build import build_system
+    from harness.build import build_system, check_topology
 
+    check_topology(args.links, args.segments, args.discretization)  # before --out is made
     out = _output_folder(args.out)
     paths = build_system(args.links, args.segments, args.discretization, out, fmi_version=args.fmi_version)
     # The interface system reuses the same two FMUs, connected by their interface variables.
@@ -57,6 +62,8 @@ def _cmd_verify(args) -> int:
 
 
 def _parse_set(items):
+    from fmu_src.parameters import ParameterError
+
     out = {}
     for item in items or []:
         if "=" not in item:
@@ -79,20 +86,26 @@ def _failed(exc) -> int:
         kept = f"; results up to t = {float(exc.result['time'][-1]):.9g} s kept in {exc.csv_path}"
     if isinstance(exc, CoSimulationInterrupted):
         print(f"flexarm: {exc}{kept}", file=sys.stderr)
-        return 130
+        return EXIT_TERMINATED if exc.signal == signal.SIGTERM else EXIT_INTERRUPTED
     print(f"flexarm: simulation failed: {exc}{kept}", file=sys.stderr)
-    return 3
+    return EXIT_FAILED
 
 
 def _cmd_simulate(args) -> int:
     from harness.engine.master import CoSimulationError
     from harness.scenarios import run_scenario
 
+    from harness.scenarios import check_settings
+
     overrides = _parse_set(args.set)
     for name in ("Kc", "Cc", "T_task", "stop_time", "elbow", "discretization", "integrator"):
         value = getattr(args, name)
         if value is not None:
             overrides[name] = value
+    # every setting checked (the step against the run, the output interval against the step)
+    # before --out is made and before any FMU is built
+    check_settings(args.scenario, step=args.step, coupling=args.coupling, output_interval=args.output_interval,
+                   engine=args.engine, n_segments=args.segments, **overrides)
     out = _output_folder(args.out)
     try:
         summary = run_scenario(args.scenario, out, step=args.step, coupling=args.coupling,
@@ -127,15 +140,15 @@ def _cmd_cosim(args) -> int:
     stop_time = _number(args.stop_time, "--stop-time")
     step = _number(args.step, "--step")
     interval = _number(args.output_interval, "--output-interval")
-    out = _output_folder(args.out)
+    out = args.out  # made by run_system once the package and the settings are checked
     try:
         summary = run_system(args.ssp, out, stop_time, step, coupling=args.coupling, settings=args.set,
-                             output_interval=interval, progress=not args.quiet)
+                             output_interval=interval, progress=not args.quiet, make_out=_output_folder)
     except CoSimulationError as exc:
         return _failed(exc)
     print(f"{summary['system']}: {len(summary['components'])} components, {summary['steps']} steps of "
           f"{step:g} s to t = {summary['stop_time']:g} s ({args.coupling}), run time "
-          f"{summary['run_time_s']:.1f} s; results in {out / 'results.csv'}")
+          f"{summary['run_time_s']:.1f} s; results in {os.path.join(out, 'results.csv')}")
     return 0
 
 
@@ -146,15 +159,20 @@ def _cmd_sweep(args) -> int:
         raise UsageError(f"--workers {args.workers}: must be >= 1")
     if args.workers is not None and args.scheduler:
         raise UsageError("--workers is for the local cluster; with --scheduler the cluster's workers run the sweep")
-    spec = load_spec(args.spec)  # the whole spec is checked before anything runs
+    if args.max_runs < 1:
+        raise UsageError(f"--max-runs {args.max_runs}: must be >= 1")
+    workers = args.workers or os.cpu_count() or 1
+    # the whole spec is checked (its number of runs first) before anything runs or is written
+    spec = load_spec(args.spec, max_runs=args.max_runs, workers=workers)
     out = _output_folder(args.out)
     try:
-        stats = run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers or os.cpu_count() or 1,
+        stats = run_sweep(spec, out, scheduler=args.scheduler, workers=workers,
                           keep_runs=args.keep_runs, progress=not args.quiet)
-    except KeyboardInterrupt:
-        print(f"flexarm: interrupted; the runs that finished are in {out / 'runs.csv'} (the same command "
+    except KeyboardInterrupt as exc:
+        what = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        print(f"flexarm: {what}; the runs that finished are in {out / 'runs.csv'} (the same command "
               "resumes)", file=sys.stderr)
-        return 130
+        return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
     c = stats["counts"]
     print(f"sweep: ran {stats['ran']} of {stats['total']} runs ({stats['done_before']} recorded before); "
           f"{c['ok']} ok, {c['unstable']} unstable, {c['failed']} failed, {c['timeout']} timeout; "
@@ -162,55 +180,80 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
-def make_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="flexarm", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+def _scenario_defaults(name: str) -> str:
+    """``loop: 4e5, straight: 4e5``: a scenario field's default in each scenario."""
+    def short(v):
+        return f"{v:g}" if abs(v) < 1e4 else f"{v:.3g}".replace("e+0", "e").replace("e+", "e")
+    return ", ".join(f"{s}: {short(SCENARIOS[s][name])}" for s in sorted(SCENARIOS))
 
-    b = sub.add_parser("build", help="build the two FMUs of one topology and the system .ssp files "
-                                      "(torque and interface coupling)")
-    b.add_argument("--links", type=int, default=2, help="number of links (default 2)")
-    b.add_argument("--segments", type=int, default=4, help="bars per link (default 4)")
-    b.add_argument("--discretization", choices=DISCRETIZATIONS, default="paper")
+
+def make_parser() -> argparse.ArgumentParser:
+    doc = __doc__.split("\n\n")
+    parser = argparse.ArgumentParser(prog="flexarm", description="\n\n".join(doc[:2]), epilog=doc[2],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                title="commands (flexarm COMMAND --help for each one's options)")
+
+    b = sub.add_parser("build", help="build the plant and controller FMUs of one topology and its SSP systems",
+                       description="Build the plant FMU (FlexibleArm_<links>x<segments>.fmu), the controller FMU "
+                                   "(EnergyController_...) and the SSP 1.0 systems that connect them by joint "
+                                   "torques (FlexibleArmSystem_....ssp) and by interface springs "
+                                   "(..._interface.ssp), into --out.")
+    b.add_argument("--links", type=int, default=2, metavar="N", help="number of links (default: 2)")
+    b.add_argument("--segments", type=int, default=4, metavar="N",
+                   help="rigid bars per link, each joined to the next by a spring (default: 4, the paper's)")
+    b.add_argument("--discretization", choices=DISCRETIZATIONS, default="paper",
+                   help="how the beam becomes a bar chain: paper (every spring EI/eta, the tip frame rigid with "
+                        "the last bar: the paper's model, first order in 1/segments) or second-order (root "
+                        "spring 2 EI/eta, the tip frame turning with the extrapolated slope) (default: paper)")
     b.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
-                   help="FMI version of the FMUs (default 2); 3 writes the FMI 3.0 twins, named *_fmi3.fmu "
+                   help="FMI version of the FMUs (default: 2); 3 writes the FMI 3.0 twins, named *_fmi3.fmu "
                         "and *_fmi3.ssp, which run on flexarm's master and fmpy")
-    b.add_argument("--out", default=".", help="output folder (default .)")
+    b.add_argument("--out", default=".", metavar="DIR", help="output folder (default: the current folder)")
     b.set_defaults(func=_cmd_build)
 
-    from harness.scenarios import DEFAULT_OUTPUT_INTERVAL, DEFAULT_STEP, SCENARIOS, SCHEMES
-
-    s = sub.add_parser("simulate", help="run one of the paper's closed-loop scenarios",
+    s = sub.add_parser("simulate", help="run one of the paper's closed-loop scenarios and write results and figures",
                        description="Run a Section 4 scenario: straight (eq. 18, 2 s, Kc 4e5 N/m) or "
-                                   "loop (eq. 19, 4 s, Kc 4e5 N/m, Cc 1e3 N s/m). Every plant parameter "
+                                   "loop (eq. 19, 4 s, Kc 4e5 N/m, Cc 1e3 N s/m), and write results.csv, "
+                                   "summary.json and the figures into --out. Every plant parameter "
                                    "can be changed with --set NAME=VALUE (e.g. --set EI=10 or "
                                    "--set m_payload=0.2; per-link values as --set EI=6,8).")
-    s.add_argument("scenario", choices=sorted(SCENARIOS))
-    s.add_argument("--segments", type=int, default=4, help="bars per link (default 4, the paper's)")
-    s.add_argument("--discretization", choices=DISCRETIZATIONS, default=None)
-    s.add_argument("--step", type=float, default=DEFAULT_STEP,
-                   help=f"communication step in s (default {DEFAULT_STEP:g})")
-    s.add_argument("--coupling", choices=tuple(SCHEMES), default="gauss-seidel",
+    s.add_argument("scenario", choices=sorted(SCENARIOS), help="straight: a straight line (eq. 18); loop: a closed "
+                                                               "loop (eq. 19)")
+    s.add_argument("--segments", type=int, default=4, metavar="N",
+                   help="rigid bars per link (default: 4, the paper's)")
+    s.add_argument("--discretization", choices=DISCRETIZATIONS, default=None,
+                   help="spring stiffness of the bar chain, as for build (default: paper)")
+    s.add_argument("--step", type=float, default=DEFAULT_STEP, metavar="H",
+                   help=f"communication step in s; must divide the run (default: {DEFAULT_STEP:g} s)")
+    s.add_argument("--coupling", choices=SCHEMES, default="gauss-seidel",
                    help="jacobi / gauss-seidel: torques held over each step; interface-jacobi / "
                         "interface-gauss-seidel: the virtual springs handed across, integrated by the plant "
-                        "(accurate and passive at 1e-3 s and beyond)")
+                        "(accurate and passive at 1e-3 s and beyond) (default: gauss-seidel)")
     s.add_argument("--engine", choices=("fmpy", "libcosim", "reference"), default="fmpy",
                    help="fmpy: the FMUs on the project's master; libcosim: the same .ssp in DNV's "
-                        "libcosim (Jacobi); reference: the monolithic ODE")
-    s.add_argument("--output-interval", type=float, default=None,
-                   help=f"recording interval in s (default: the step's smallest multiple that is at "
-                        f"least {DEFAULT_OUTPUT_INTERVAL:g} s)")
-    s.add_argument("--Kc", type=float, default=None, help="virtual stiffness, N/m")
-    s.add_argument("--Cc", type=float, default=None, help="virtual damping, N s/m")
-    s.add_argument("--T-task", dest="T_task", type=float, default=None, help="task time, s")
-    s.add_argument("--stop-time", type=float, default=None, help="end of the run, s")
+                        "libcosim (Jacobi); reference: the monolithic ODE, no FMI (default: fmpy)")
+    s.add_argument("--output-interval", type=float, default=None, metavar="DT",
+                   help=f"recording interval of results.csv in s, a whole multiple of the step (default: the "
+                        f"step's smallest multiple that is at least {DEFAULT_OUTPUT_INTERVAL:g} s)")
+    s.add_argument("--Kc", type=float, default=None, metavar="N/m",
+                   help=f"virtual spring stiffness at each link tip in N/m (default: {_scenario_defaults('Kc')})")
+    s.add_argument("--Cc", type=float, default=None, metavar="Ns/m",
+                   help=f"virtual damping at each link tip in N s/m (default: {_scenario_defaults('Cc')})")
+    s.add_argument("--T-task", dest="T_task", type=float, default=None, metavar="T",
+                   help=f"time the trajectory takes in s (default: {_scenario_defaults('T_task')})")
+    s.add_argument("--stop-time", type=float, default=None, metavar="T",
+                   help=f"end of the run in s (default: {_scenario_defaults('stop_time')})")
     s.add_argument("--elbow", type=int, choices=(1, -1), default=None,
-                   help="inverse-kinematics branch (default -1: theta_2 <= 0)")
+                   help="inverse-kinematics branch of the desired joint positions (default: -1, theta_2 <= 0)")
     s.add_argument("--integrator", choices=METHODS, default=None,
-                   help="the plant FMU's step integrator (default auto: DOPRI5 or BDF5 from the chain's "
+                   help="the plant FMU's step integrator (default: auto, DOPRI5 or BDF5 from the chain's "
                         "stiffness and the tolerance)")
-    s.add_argument("--set", action="append", metavar="NAME=VALUE", help="plant parameter override")
-    s.add_argument("--out", default="results", help="output folder (default ./results)")
-    s.add_argument("--quiet", action="store_true", help="no progress display")
+    s.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="a plant parameter in SI units, e.g. EI=10 (N m^2) or m_payload=0.2 (kg); per link "
+                        "EI=6,8 (repeatable; default: the paper's Section 4 values)")
+    s.add_argument("--out", default="results", metavar="DIR", help="output folder (default: ./results)")
+    s.add_argument("--quiet", action="store_true", help="no progress display (default: progress on stderr)")
     s.set_defaults(func=_cmd_simulate)
 
     w = sub.add_parser("sweep", help="run a parameter sweep of a scenario on Dask (a local cluster by default)",
@@ -218,17 +261,18 @@ def make_parser() -> argparse.ArgumentParser:
                                    "on Dask and write DIR/runs.csv, one row per run, as runs finish; the same "
                                    "command again resumes. See docs/sweep.md.")
     w.add_argument("spec", metavar="SPEC.toml", help="the sweep (TOML)")
-    w.add_argument("--out", required=True, metavar="DIR", help="output folder (runs.csv, figures)")
+    w.add_argument("--out", required=True, metavar="DIR",
+                   help="output folder (runs.csv, figures); one sweep at a time writes into it")
     w.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: a local cluster)")
     w.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="worker processes of the local cluster (default: the cores)")
+                   help="worker processes of the local cluster (default: the number of cores)")
     w.add_argument("--keep-runs", action="store_true", help="keep each run's results.csv and summary.json "
-                                                            "in DIR/runs/<run>/")
-    w.add_argument("--quiet", action="store_true", help="no progress display")
+                                                            "in DIR/runs/<run>/ (default: only runs.csv)")
+    w.add_argument("--max-runs", type=int, default=MAX_SWEEP_RUNS, metavar="N",
+                   help=f"refuse a spec of more runs than this, before anything runs (default: {MAX_SWEEP_RUNS})")
+    w.add_argument("--quiet", action="store_true", help="no progress display (default: progress on stderr)")
     w.set_defaults(func=_cmd_sweep)
-
-    from harness.engine.master import COUPLINGS
 
     c = sub.add_parser("cosim", help="co-simulate any SSP 1.0 system of co-simulation FMUs on the project's master",
                        description="Run SYSTEM.ssp (any SSP 1.0 system of FMI co-simulation FMUs) with a fixed "
@@ -237,22 +281,28 @@ def make_parser() -> argparse.ArgumentParser:
     c.add_argument("ssp", metavar="SYSTEM.ssp", help="the system (SSP 1.0)")
     c.add_argument("--stop-time", metavar="T", default=None,
                    help="end of the run in s (default: the system's default experiment)")
-    c.add_argument("--step", metavar="H", required=True, help="communication step in s")
+    c.add_argument("--step", metavar="H", required=True, help="communication step in s; must divide the run "
+                                                               "(required)")
     c.add_argument("--coupling", choices=COUPLINGS, default="gauss-seidel",
-                   help="jacobi: every element steps with the inputs of t; gauss-seidel (default): the "
-                        "elements step one after the other in the order of the system's elements")
+                   help="jacobi: every element steps with the inputs of t; gauss-seidel: the "
+                        "elements step one after the other in the order of the system's elements "
+                        "(default: gauss-seidel)")
     c.add_argument("--set", action="append", metavar="ELEMENT.NAME=VALUE",
-                   help="a parameter or input start value of one element (repeatable)")
+                   help="a parameter or input start value of one element, in the variable's unit "
+                        "(repeatable; default: the system's own values)")
     c.add_argument("--output-interval", metavar="DT", default=None,
                    help="recording interval in s, a whole multiple of the step (default: the step)")
     c.add_argument("--out", required=True, metavar="DIR", help="output folder (results.csv, summary.json)")
-    c.add_argument("--quiet", action="store_true", help="no progress display")
+    c.add_argument("--quiet", action="store_true", help="no progress display (default: progress on stderr)")
     c.set_defaults(func=_cmd_cosim)
 
-    v = sub.add_parser("verify", help="run the verification checks and write the report")
-    v.add_argument("--out", default="verification", help="output folder (default ./verification)")
-    v.add_argument("--quick", action="store_true", help="shorter runs (what the test suite uses)")
-    v.add_argument("--quiet", action="store_true", help="no progress display")
+    v = sub.add_parser("verify", help="run the verification checks and write the report",
+                       description="Run every verification check (references, energy ledgers, passivity, "
+                                   "other engines) and write report.html and summary.json into --out; exit "
+                                   "code 1 if a check fails.")
+    v.add_argument("--out", default="verification", metavar="DIR", help="output folder (default: ./verification)")
+    v.add_argument("--quick", action="store_true", help="shorter runs, as the test suite uses (default: full runs)")
+    v.add_argument("--quiet", action="store_true", help="no progress display (default: progress on stderr)")
     v.set_defaults(func=_cmd_verify)
     return parser
 
@@ -262,26 +312,29 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 
 
 def main(argv=None) -> int:
-    from harness.engine.package import PackageError
-
     args = make_parser().parse_args(argv)
     old_show = warnings.showwarning
     warnings.showwarning = _show_warning  # warnings for users, in one line
     try:
-        return args.func(args)
-    except (ParameterError, PackageError, UsageError, ValueError) as exc:
-        print(f"flexarm: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("flexarm: interrupted", file=sys.stderr)
-        return 130
+        with terminate_as_exception():
+            return args.func(args)
+    except KeyboardInterrupt as exc:
+        terminated = isinstance(exc, Terminated)
+        print(f"flexarm: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)
+        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
     except MemoryError:
         print("flexarm: error: out of memory (a smaller topology or a shorter run?)", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except OSError as exc:
+        if write_failure(exc):  # the disk, not the input
+            print(f"flexarm: error: {describe_write_failure(exc)}", file=sys.stderr)
+            return EXIT_WRITE
         where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
         print(f"flexarm: error:{where}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    except ValueError as exc:  # ParameterError, PackageError, SpecError, UsageError, OutputError, ...
+        print(f"flexarm: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     finally:
         warnings.showwarning = old_show
 

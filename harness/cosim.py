@@ -9,8 +9,8 @@ every run of the project) and writes ``results.csv`` (``time``, then every Real 
 """
 from __future__ import annotations
 
-import json
 import math
+import signal
 import shutil
 import time
 from pathlib import Path
@@ -108,7 +108,7 @@ def parse_settings(items, components: dict) -> dict:
 
 
 def run_system(ssp, out_dir, stop_time: float | None, step: float, coupling: str = "gauss-seidel",
-               settings=(), output_interval: float | None = None, progress=False) -> dict:
+               settings=(), output_interval: float | None = None, progress=False, make_out=None) -> dict:
     """Co-simulate the SSP 1.0 system ``ssp`` and write ``results.csv`` and ``summary.json``.
 
     Parameters
@@ -129,6 +129,9 @@ def run_system(ssp, out_dir, stop_time: float | None, step: float, coupling: str
         Recording interval (s), a whole multiple of ``step``; default ``step``.
     progress : bool or callable
         As :func:`harness.engine.master.cosimulate`.
+    make_out : callable, optional
+        ``make_out(out_dir)`` makes the output folder (and may refuse it), once the package and
+        every setting are checked; by default the folder is created.
 
     Returns
     -------
@@ -156,13 +159,17 @@ def run_system(ssp, out_dir, stop_time: float | None, step: float, coupling: str
             if system.stop_time is None:
                 raise ValueError(f"{Path(ssp).name} has no default stop time: give --stop-time")
             stop_time = system.stop_time
+        _check_grid(system, stop_time, step, output_interval, coupling)
         summary = {"ssp": str(ssp), "system": system.name, "components": {
                        c: {"fmu": Path(p).name, **_describe(p)} for c, p in system.components.items()},
                    "connections": len(system.connections), "start_time": system.start_time,
                    "stop_time": stop_time, "step": step, "coupling": coupling,
                    "output_interval": output_interval if output_interval is not None else step,
                    "settings": parameters}
-        out_dir.mkdir(parents=True, exist_ok=True)
+        if make_out is not None:
+            out_dir = Path(make_out(out_dir))
+        else:
+            out_dir.mkdir(parents=True, exist_ok=True)
         csv_path = out_dir / "results.csv"
         timings: dict = {}
         try:
@@ -171,6 +178,8 @@ def run_system(ssp, out_dir, stop_time: float | None, step: float, coupling: str
                                 work_dir=work / "instances", timings=timings)
         except CoSimulationError as exc:
             rows = 0 if exc.result is None else len(exc.result)
+            if isinstance(exc, CoSimulationInterrupted) and exc.signal is not None:
+                summary["signal"] = signal.Signals(exc.signal).name
             summary.update(failed=True, interrupted=isinstance(exc, CoSimulationInterrupted), error=str(exc),
                            failed_at_s=exc.time, rows=rows, steps=timings.get("steps", 0),
                            results=str(csv_path) if exc.csv_path is not None else None,
@@ -186,10 +195,29 @@ def run_system(ssp, out_dir, stop_time: float | None, step: float, coupling: str
         shutil.rmtree(work, ignore_errors=True)
 
 
+def _check_grid(system, stop_time: float, step: float, output_interval, coupling: str) -> None:
+    """The run's numbers, as :func:`harness.engine.master.cosimulate` will check them (before
+    anything is written): a step that divides the run, an output interval that the step divides."""
+    from .engine.master import COUPLINGS, _grid_count
+
+    if coupling not in COUPLINGS:
+        raise ValueError(f"invalid coupling = {coupling!r}: must be one of {', '.join(COUPLINGS)}")
+    if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
+        raise ValueError(f"invalid step = {step!r}: must be > 0 and finite")
+    t0 = float(system.start_time or 0.0)
+    if not (math.isfinite(stop_time) and stop_time > t0):
+        raise ValueError(f"invalid stop_time = {stop_time!r}: must be finite and > start time {t0:g} s")
+    _grid_count(stop_time - t0, step, "stop_time - start time")
+    if output_interval is not None:
+        _grid_count(output_interval, step, "output_interval")
+
+
 def _describe(fmu) -> dict:
     md = read_model_description(str(fmu))
     return {"model": md.modelName, "fmi_version": md.fmiVersion, "generation_tool": md.generationTool}
 
 
 def _write_summary(out_dir: Path, summary: dict) -> None:
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    from .files import write_json
+
+    write_json(out_dir / "summary.json", summary)

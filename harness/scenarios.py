@@ -13,7 +13,6 @@ under the same column names, so the two compare column by column.
 """
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -127,6 +126,27 @@ def make_scenario(name: str, **overrides) -> Scenario:
         v = getattr(sc, k)
         if not math.isfinite(v) or v < 0 or (v == 0 and k != "Cc"):
             raise ParameterError(k, v, "must be > 0 and finite" if k != "Cc" else "must be >= 0 and finite")
+    return sc
+
+
+def check_settings(name: str, step: float = DEFAULT_STEP, coupling: str = "gauss-seidel",
+                   output_interval: float | None = None, engine: str = "fmpy", **overrides) -> Scenario:
+    """Check every setting of a run of scenario ``name`` as :func:`run_scenario` takes them, before
+    anything is built or written: the scenario's fields (:func:`make_scenario`), the coupling and
+    engine, the step (s) against the run and the output interval (s) against the step. Returns the
+    scenario; :class:`fmu_src.parameters.ParameterError` or ``ValueError`` (one line) otherwise."""
+    from harness.engine.master import _grid_count
+
+    if coupling not in SCHEMES:
+        raise ParameterError("coupling", coupling, f"must be one of {', '.join(SCHEMES)}")
+    if engine not in ("fmpy", "libcosim", "reference"):
+        raise ParameterError("engine", engine, "must be fmpy, libcosim or reference")
+    sc = make_scenario(name, **overrides)
+    interval = output_interval_for(step) if output_interval is None else output_interval  # checks the step
+    if not (isinstance(interval, (int, float)) and math.isfinite(interval) and interval > 0):
+        raise ParameterError("output_interval", interval, "must be > 0 and finite")
+    _grid_count(sc.stop_time, step, "stop_time")
+    _grid_count(interval, step, "output_interval")
     return sc
 
 
@@ -308,7 +328,10 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
     from harness.build import build_system, topology_tag
     from harness.engine.master import CoSimulationError, CoSimulationInterrupted, cosimulate
 
-    sc = make_scenario(name, **overrides)
+    from harness.files import write_json
+
+    sc = check_settings(name, step=step, coupling=coupling, output_interval=output_interval, engine=engine,
+                        **overrides)  # everything, before anything is built or written
     if output_interval is None:
         output_interval = output_interval_for(step)
     out_dir = Path(out_dir)
@@ -348,21 +371,31 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
                                     output_interval=output_interval, csv_path=csv_path,
                                     progress=progress, monitor=energy_monitor(Kc=sc.Kc), work_dir=work_dir)
         except CoSimulationError as exc:
-            summary = {"scenario": sc.name, "failed": True, "interrupted": isinstance(exc, CoSimulationInterrupted),
+            interrupted = isinstance(exc, CoSimulationInterrupted)
+            summary = {"scenario": sc.name, "failed": True, "interrupted": interrupted,
                        "error": str(exc), "failed_at_s": exc.time, "results": str(csv_path),
                        "run_time_s": time.perf_counter() - t0, **extra}
-            (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+            if interrupted:
+                summary["signal"] = _signal_name(exc.signal)
+            write_json(out_dir / "summary.json", summary)
             raise
     else:
         raise ParameterError("engine", engine, "must be fmpy, libcosim or reference")
     summary = summarize(result, sc, time.perf_counter() - t0, extra)
     summary["failed"] = False
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(out_dir / "summary.json", summary)
     if figures:
         from harness.figures import scenario_figures
         summary["figures"] = [str(p) for p in scenario_figures(result, sc, out_dir)]
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        write_json(out_dir / "summary.json", summary)
     return summary
+
+
+def _signal_name(signum) -> str | None:
+    """``SIGINT``, ``SIGTERM``, ... of a signal number (None for None)."""
+    import signal
+
+    return None if signum is None else signal.Signals(signum).name
 
 
 def _write_csv(result, path):

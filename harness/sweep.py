@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import itertools
 import json
 import math
@@ -61,6 +62,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fmu_src.parameters import DISCRETIZATIONS, LINK_PARAMETERS, SCALAR_PARAMETERS, ParameterError
+from harness.choices import MAX_SWEEP_RUNS
 
 
 class SpecError(ValueError):
@@ -85,6 +87,12 @@ METRICS = ("max_abs_phi_11_deg", "max_tip_error_m", "coupling_energy_J", "passiv
 EXTRA_COLUMNS = ("passive", "end_time_s", "worker")
 STATUSES = ("ok", "unstable", "failed", "timeout")
 FAULT_ENV = "FLEXARM_SWEEP_FAULT"
+#: The most runs a spec may have unless the caller allows more (``flexarm sweep --max-runs``).
+MAX_RUNS = MAX_SWEEP_RUNS
+#: Wall time of one communication step of a run, for the estimate given with a refused count (s):
+#: 116 to 131 ms for the 200 steps of the 2 x 4 straight task at 1e-2 s (docs/sweep.md,
+#: benchmarks/bench_sweep.py), and about 25 s for its 40,000 steps at 5e-5 s (docs/cli.md).
+SECONDS_PER_STEP = 6e-4
 
 
 # ------------------------------------------------------------------ the spec
@@ -270,15 +278,61 @@ def _sample_points(table: dict, scenario: str, fixed: dict, grid_names) -> tuple
     return names, points
 
 
-def parse_spec(text: str, label: str = "spec") -> SweepSpec:
-    """Check a sweep spec given as TOML text; :class:`SpecError` (``label: ...``, one line) if it is bad."""
+def parse_spec(text: str, label: str = "spec", max_runs: int = MAX_RUNS, workers: int = 1) -> SweepSpec:
+    """Check a sweep spec given as TOML text; :class:`SpecError` (``label: ...``, one line) if it is bad.
+    A spec of more than ``max_runs`` runs is refused first, with the count and an estimate of the
+    time it would take on ``workers`` workers, before any run is made or checked."""
     try:
-        return _parse_spec(text)
+        return _parse_spec(text, max_runs, workers)
     except SpecError as exc:
         raise SpecError(f"{label}: {exc}") from None
 
 
-def _parse_spec(text: str) -> SweepSpec:
+def count_runs(grid: dict, sample) -> int:
+    """The number of runs of a spec's ``[grid]`` and ``[sample]`` tables (before they are checked
+    in detail): the product of the grid's list lengths, times the sample's ``n``."""
+    count = 1
+    for values in grid.values():
+        count *= len(values) if isinstance(values, list) else 1
+    if sample is not None:
+        n = sample.get("n") if isinstance(sample, dict) else None
+        count *= n if isinstance(n, int) and not isinstance(n, bool) and n > 0 else 1
+    return count
+
+
+def estimate_run_s(scenario: str, fixed: dict, grid: dict) -> float:
+    """A rough wall time of one run (s): :data:`SECONDS_PER_STEP` times its communication steps,
+    averaged over the grid's ``step`` and ``stop_time`` values."""
+    from harness.scenarios import DEFAULT_STEP, SCENARIOS
+
+    def values(name, default):
+        v = grid.get(name, [fixed.get(name, default)])
+        return [x for x in (v if isinstance(v, list) else [v]) if _is_number(x) and x > 0] or [default]
+
+    steps = [t / h for h in values("step", DEFAULT_STEP) for t in values("stop_time", SCENARIOS[scenario].stop_time)]
+    return SECONDS_PER_STEP * sum(steps) / len(steps)
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 2 * 3600:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 2 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
+
+
+def _check_count(scenario, fixed, grid, sample, max_runs: int, workers: int) -> None:
+    n = count_runs(grid, sample)
+    if n > max_runs:
+        total = n * estimate_run_s(scenario, fixed, grid) / max(1, workers)
+        raise SpecError(f"{n} runs, more than the limit of {max_runs} (about {_duration(total)} on {workers} "
+                        f"worker{'s' if workers != 1 else ''}, at about {1e3 * SECONDS_PER_STEP:.1f} ms per "
+                        "communication step); give a smaller [grid] or [sample], or --max-runs")
+
+
+def _parse_spec(text: str, max_runs: int = MAX_RUNS, workers: int = 1) -> SweepSpec:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -301,6 +355,7 @@ def _parse_spec(text: str) -> SweepSpec:
         if not isinstance(tables[t], dict):
             raise SpecError(f"{t} = {_fmt(tables[t])}: must be a table, [{t}]")
     fixed, grid = tables["fixed"], tables["grid"]
+    _check_count(scenario, fixed, grid, tables["sample"] if "sample" in data else None, max_runs, workers)
     for name, value in fixed.items():
         _check_name("fixed", name)
         _check_value("fixed", name, value)
@@ -341,14 +396,15 @@ def _parse_spec(text: str) -> SweepSpec:
     return spec
 
 
-def load_spec(path) -> SweepSpec:
-    """Read and check the sweep spec at ``path`` (see the module); :class:`SpecError` if it is bad."""
+def load_spec(path, max_runs: int = MAX_RUNS, workers: int = 1) -> SweepSpec:
+    """Read and check the sweep spec at ``path`` (see the module and :func:`parse_spec`);
+    :class:`SpecError` if it is bad."""
     path = Path(path)
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise SpecError(f"{path}: cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
-    return parse_spec(text, label=path.name)
+    return parse_spec(text, label=path.name, max_runs=max_runs, workers=workers)
 
 
 # ------------------------------------------------------------------ one run, in the guarded process
@@ -715,12 +771,38 @@ def read_runs(path) -> tuple[list, list]:
     """``(header, rows)`` of a ``runs.csv``; rows are dicts of strings. A last line cut short (an
     interrupted write) is left out."""
     with open(path, newline="") as fh:
-        lines = list(csv.reader(fh))
+        text = fh.read()
+    if text and not text.endswith("\n"):  # a last row cut short (a full disk, a kill mid-write)
+        text = text[:text.rfind("\n") + 1]
+    lines = list(csv.reader(text.splitlines()))
     if not lines:
         return [], []
     header = lines[0]
     rows = [dict(zip(header, r)) for r in lines[1:] if len(r) == len(header)]
     return header, rows
+
+
+RUN_FILES = ("results.csv", "summary.json")
+
+
+def run_files_complete(out: Path, key: str, status: str) -> bool:
+    """Whether the files ``--keep-runs`` keeps of run ``key`` (``out/runs/<key>/``) are whole: an
+    ``ok`` run has both :data:`RUN_FILES`, none is empty, and summary.json is JSON."""
+    d = out / "runs" / key
+    for name in RUN_FILES:
+        f = d / name
+        if not f.is_file():
+            if status == "ok":
+                return False
+            continue
+        if f.stat().st_size == 0:
+            return False
+        if name == "summary.json":
+            try:
+                json.loads(f.read_text())
+            except (OSError, ValueError):
+                return False
+    return True
 
 
 def _float(text: str):
@@ -761,8 +843,14 @@ class Progress:
             print(file=sys.stderr, flush=True)
 
 
-def _check_out(spec: SweepSpec, out: Path) -> tuple[list, set]:
-    """The rows already in ``out/runs.csv`` and their keys; refuses a folder of another sweep."""
+def _check_out(spec: SweepSpec, out: Path, keep_runs: bool = False) -> tuple[list, set]:
+    """The rows already in ``out/runs.csv`` and their keys; refuses a folder of another sweep.
+
+    ``runs.csv`` is rewritten whole (under a temporary name, then renamed) with one row per key
+    (the last one written) and without a row cut short; with ``keep_runs``, a run whose files are
+    not whole (:func:`run_files_complete`) loses its row, so that it runs again."""
+    from harness.files import write_atomic, write_json
+
     meta = {"scenario": spec.scenario, "fixed": {k: _canonical(v) for k, v in spec.fixed.items()},
             "varied": spec.varied}
     meta_path, runs_path = out / "sweep.json", out / "runs.csv"
@@ -781,16 +869,20 @@ def _check_out(spec: SweepSpec, out: Path) -> tuple[list, set]:
         header, rows = read_runs(runs_path)
         if header and header != columns(spec):
             raise SpecError(f"--out {out}: its runs.csv has other columns; give another --out")
-    meta_path.write_text(json.dumps(meta, indent=2))
-    (out / "spec.toml").write_text(spec.source)
+    by_key = {r["run"]: r for r in rows}  # one row per key, the last written
+    if keep_runs:
+        by_key = {k: r for k, r in by_key.items() if run_files_complete(out, k, r.get("status", ""))}
+    rows = list(by_key.values())
+    write_json(meta_path, meta)
+    write_atomic(out / "spec.toml", spec.source)
     if runs_path.exists():
-        # rewrite it whole, without a line an interruption may have cut short
-        with open(runs_path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(columns(spec))
-            for r in rows:
-                w.writerow([r.get(c, "") for c in columns(spec)])
-    return rows, {r["run"] for r in rows}
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(columns(spec))
+        for r in rows:
+            w.writerow([r.get(c, "") for c in columns(spec)])
+        write_atomic(runs_path, buf.getvalue())
+    return rows, set(by_key)
 
 
 def _start_client(scheduler: str | None, workers: int | None):
@@ -854,9 +946,16 @@ def run_sweep(spec: SweepSpec, out_dir, *, scheduler: str | None = None, workers
         run submitted to the last row written), "tasks" (per run: key, status, run_time_s,
         task_s, prepare_s, start_s, worker), "figures"}``.
     """
+    from harness.files import FolderLock
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    old_rows, done = _check_out(spec, out)
+    with FolderLock(out, "flexarm sweep"):  # one sweep at a time writes into out
+        return _sweep_locked(spec, out, scheduler, workers, keep_runs, progress, figures)
+
+
+def _sweep_locked(spec, out, scheduler, workers, keep_runs, progress, figures) -> dict:
+    old_rows, done = _check_out(spec, out, keep_runs)
     todo = [r for r in spec.runs if spec.key(r) not in done]
     # the same run twice in a spec (a sampled value equal to another) is run once
     todo = list({spec.key(r): r for r in todo}.values())
@@ -919,10 +1018,14 @@ def _run_all(spec, out, header, todo, stats, scheduler, workers, keep_runs, prog
             futures[f] = (key, run)
         t1 = time.perf_counter()
         bar.update()
+        from harness.files import write_atomic
+
+        written = set()
+        if not (out / "runs.csv").exists():
+            first = io.StringIO()
+            csv.writer(first).writerow(header)
+            write_atomic(out / "runs.csv", first.getvalue())
         with open(out / "runs.csv", "a", newline="") as fh:
-            w = csv.writer(fh)
-            if fh.tell() == 0:
-                w.writerow(header)
             for f in as_completed(futures):
                 key, run = futures.pop(f)
                 try:
@@ -931,16 +1034,27 @@ def _run_all(spec, out, header, todo, stats, scheduler, workers, keep_runs, prog
                     res = {"row": {"status": "failed", "message": _one_line(f"{type(exc).__name__}: {exc}")},
                            "files": {}}
                 row = {**res["row"], "worker": res.get("worker")}
-                w.writerow([_cell(v) for v in [key, *(run[n] for n in spec.varied), row.get("status"),
-                                               row.get("message", ""), *(row.get(m) for m in METRICS),
-                                               *(row.get(m) for m in EXTRA_COLUMNS)]])
-                fh.flush()
-                os.fsync(fh.fileno())
+                if key in written:  # never twice in runs.csv
+                    continue
                 if keep_runs and res.get("files"):
+                    # the run's files first, each whole (temporary name, then renamed): a run has
+                    # its row only once its files are complete
                     d = out / "runs" / key
                     d.mkdir(parents=True, exist_ok=True)
                     for name, data in res["files"].items():
-                        (d / name).write_bytes(data)
+                        write_atomic(d / name, data)
+                line = io.StringIO()
+                csv.writer(line).writerow([_cell(v) for v in [key, *(run[n] for n in spec.varied),
+                                                              row.get("status"), row.get("message", ""),
+                                                              *(row.get(m) for m in METRICS),
+                                                              *(row.get(m) for m in EXTRA_COLUMNS)]])
+                try:
+                    fh.write(line.getvalue())
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                except OSError as exc:
+                    raise OSError(exc.errno, exc.strerror, str(out / "runs.csv")) from None
+                written.add(key)
                 stats["ran"] += 1
                 stats["counts"][row["status"]] += 1
                 stats["tasks"].append({"key": key, "status": row["status"], "run_time_s": row.get("run_time_s"),

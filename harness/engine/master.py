@@ -72,35 +72,45 @@ class CoSimulationUnstable(CoSimulationError):
 
 
 class CoSimulationInterrupted(CoSimulationError):
-    """The user stopped the run (Ctrl-C, SIGINT); what was recorded up to then is kept."""
+    """The user stopped the run (Ctrl-C, SIGINT) or the system did (SIGTERM); what was recorded
+    up to then is kept. ``signal`` is the signal's number."""
+
+    def __init__(self, *args, signal=None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.signal = signal
 
 
 @contextlib.contextmanager
 def interruptible():
-    """While a run lasts, Ctrl-C (SIGINT) only asks it to stop: ``flag["set"]`` becomes True and
-    the engine stops after the current macro step. The FMUs are never interrupted inside a call
-    (a KeyboardInterrupt raised in an FMU's Python is an error there). Outside the main thread,
-    signals are not this run's business: the flag stays False."""
+    """While a run lasts, Ctrl-C (SIGINT) and SIGTERM only ask it to stop: ``flag["set"]`` becomes
+    the signal's number and the engine stops after the current macro step. The FMUs are never
+    interrupted inside a call (a KeyboardInterrupt raised in an FMU's Python is an error there).
+    Outside the main thread, signals are not this run's business: the flag stays False."""
     flag = {"set": False}
     if threading.current_thread() is not threading.main_thread():
         yield flag
         return
 
     def handler(signum, frame):
-        flag["set"] = True
+        flag["set"] = signum
 
-    old = signal.signal(signal.SIGINT, handler)
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield flag
     finally:
-        signal.signal(signal.SIGINT, old)
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def stop_if_interrupted(rec, interrupted, t: float) -> None:
-    """Raise :class:`CoSimulationInterrupted` (with ``rec``'s rows up to ``t`` (s)) if Ctrl-C
-    set the :func:`interruptible` flag ``interrupted`` during the run."""
+    """Raise :class:`CoSimulationInterrupted` (with ``rec``'s rows up to ``t`` (s)) if Ctrl-C or
+    SIGTERM set the :func:`interruptible` flag ``interrupted`` during the run."""
     if interrupted["set"]:
-        raise rec.failure(CoSimulationInterrupted, f"interrupted at t = {t:.9g} s", t)
+        signum = interrupted["set"]
+        what = "terminated (SIGTERM)" if signum == signal.SIGTERM else "interrupted"
+        exc = rec.failure(CoSimulationInterrupted, f"{what} at t = {t:.9g} s", t)
+        exc.signal = signum
+        raise exc
 
 
 class Recorder:
@@ -123,26 +133,39 @@ class Recorder:
         """Stream the rows from now on into the CSV file ``csv_path`` (header first)."""
         self.csv_path = Path(csv_path) if csv_path is not None else None
         if self.csv_path is not None:
-            self.csv_path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = open(self.csv_path, "w", newline="")
-            self._writer = csv.writer(self._fh)
-            self._writer.writerow(self.columns)
+            with self._naming_the_file():
+                self.csv_path.parent.mkdir(parents=True, exist_ok=True)
+                self._fh = open(self.csv_path, "w", newline="")
+                self._writer = csv.writer(self._fh)
+                self._writer.writerow(self.columns)
+
+    @contextlib.contextmanager
+    def _naming_the_file(self):
+        """A failed write (a full disk) raised as an ``OSError`` that names the CSV file."""
+        try:
+            yield
+        except OSError as exc:
+            if exc.filename is not None:
+                raise
+            raise OSError(exc.errno, exc.strerror, str(self.csv_path)) from None
 
     def result(self) -> np.ndarray:
         return rows_to_result(self.rows, self.columns)
 
     def failure(self, exc_type, message, t, component=None, call=None, log=None):
         if self._fh is not None:
-            self._fh.flush()
+            with self._naming_the_file():
+                self._fh.flush()
         return exc_type(message, result=self.result(), time=t, component=component, call=call, log=log,
                         csv_path=self.csv_path)
 
     def add(self, t, row) -> None:
         self.rows.append(row)
         if self._writer is not None:
-            self._writer.writerow([repr(float(x)) for x in row])
-            if len(self.rows) % 200 == 0:
-                self._fh.flush()
+            with self._naming_the_file():
+                self._writer.writerow([repr(float(x)) for x in row])
+                if len(self.rows) % 200 == 0:
+                    self._fh.flush()
         if not np.all(np.isfinite(row)):
             bad = self.columns[int(np.argmax(~np.isfinite(np.asarray(row, float))))]
             raise self.failure(CoSimulationUnstable, f"co-simulation diverged: {bad} is not finite at "
@@ -156,8 +179,9 @@ class Recorder:
 
     def close(self) -> None:
         if self._fh is not None:
-            self._fh.close()
-            self._fh = None
+            fh, self._fh = self._fh, None
+            with self._naming_the_file():
+                fh.close()
 
 
 def rows_to_result(rows, columns) -> np.ndarray:
