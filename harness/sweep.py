@@ -1072,6 +1072,8 @@ def _run_all(spec, out, header, todo, stats, scheduler, workers, keep_runs, prog
         client.close()
         if cluster is not None:
             cluster.close()
+            # a worker stopped mid-run (Ctrl-C, SIGTERM) could not remove its runner's folder
+            GuardedRunner._remove_stale()
 
 
 # ------------------------------------------------------------------ figures
