@@ -19,7 +19,7 @@ from fmpy import read_model_description
 
 from .engine.fmu_instance import element_names
 from .engine.master import CoSimulationError, CoSimulationInterrupted, cosimulate
-from .engine.package import private_folder
+from .engine.package import INT_RANGES, private_folder
 from .engine.ssp import read_ssp
 
 #: Causalities whose value may be set before a run (FMI 2.0 and 3.0 alike).
@@ -33,6 +33,7 @@ class SettingError(ValueError):
 def _convert(item: str, var, text: str):
     """``text`` as a value of ``var``'s type (FMI 2.0 ``Real``/``Integer``/... or FMI 3.0 ``Float64``/``Int32``/...)."""
     t = var.type
+    out_of_range = None
     try:
         if t in ("Real",) or t.startswith("Float"):
             value = float(text)
@@ -40,13 +41,20 @@ def _convert(item: str, var, text: str):
                 raise ValueError
             return value
         if t in ("Integer", "Enumeration") or t.startswith(("Int", "UInt")):
-            return int(text, 0)
+            value = int(text, 0)
+            low, high = INT_RANGES.get(t, INT_RANGES["Int64"] if t == "Enumeration" else INT_RANGES["Integer"])
+            if low <= value <= high:
+                return value
+            out_of_range = (value, low, high)
         if t == "Boolean":
             return {"true": True, "1": True, "false": False, "0": False}[text.strip().lower()]
     except (KeyError, ValueError):
         kind = "a finite number" if t == "Real" or t.startswith("Float") else (
             "true or false" if t == "Boolean" else "an integer")
         raise SettingError(f"--set {item}: {text!r} is not {kind} ({var.name} is {t})") from None
+    if out_of_range is not None:  # an integer the variable's type cannot hold (ctypes would wrap it)
+        value, low, high = out_of_range
+        raise SettingError(f"--set {item}: {value} is out of the range of {t} ({low} to {high})")
     if t == "String":
         return text
     raise SettingError(f"--set {item}: variables of type {t} cannot be set")

@@ -337,3 +337,15 @@ def test_a_member_2000_folders_deep_gets_one_line_and_exit_2(system_2x4, tmp_pat
     assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
     assert "deep.ssp: member 'd/d/d" in err and "is 2000 folders deep, more than the limit of 64" in err, err
     _both_engines_refuse(path, tmp_path, "folders deep")
+
+
+def test_a_set_integer_beyond_its_type_is_refused(system_2x4):
+    """``flexarm cosim --set``: the same rule as a parameter binding (ctypes would wrap 1e20 silently)."""
+    from harness.cosim import SettingError, parse_settings
+
+    components = {"plant": system_2x4["plant"]}
+    assert parse_settings(["plant.max_steps=2147483647"], components) == {"plant": {"max_steps": 2147483647}}
+    with pytest.raises(SettingError, match=r"100000000000000000000 is out of the range of Integer"):
+        parse_settings(["plant.max_steps=100000000000000000000"], components)
+    with pytest.raises(SettingError, match="is out of the range of Integer"):
+        parse_settings([f"plant.max_steps={-2 ** 31 - 1}"], components)
