@@ -93,9 +93,7 @@ def _failed(exc) -> int:
 
 def _cmd_simulate(args) -> int:
     from harness.engine.master import CoSimulationError
-    from harness.scenarios import run_scenario
-
-    from harness.scenarios import check_settings
+    from harness.scenarios import check_settings, run_scenario
 
     overrides = _parse_set(args.set)
     for name in ("Kc", "Cc", "T_task", "stop_time", "elbow", "discretization", "integrator"):
