@@ -234,9 +234,8 @@ def make_parser() -> argparse.ArgumentParser:
     b.add_argument("--container", action="store_true",
                    help="also write the closed loop as one co-simulation FMU, FlexibleArmClosedLoop_<tag>.fmu "
                         "(both FMUs inside, stepped by fmu-manipulation-toolbox's container; its variables are "
-                        "plant.<name> and controller.<name>)")
-    b.add_argument("--coupling", default="interface-gauss-seidel",
-                   choices=("gauss-seidel", "jacobi", "interface-gauss-seidel", "interface-jacobi"),
+                        "plant.<name> and controller.<name>; default: not written)")
+    b.add_argument("--coupling", default="interface-gauss-seidel", choices=SCHEMES,
                    help="--container: how the container couples the FMUs, as flexarm simulate --coupling "
                         "(default: interface-gauss-seidel)")
     b.add_argument("--container-step", default="1e-3", metavar="H",
