@@ -172,17 +172,33 @@ class JointSpaceLaw:
         tau = saturate(self.torque(theta, dtheta, np.asarray(phi, float).reshape(n, N),
                                    np.asarray(dphi, float).reshape(n, N), ref), self.tau_max)
         self.last_reference = ref
+        U_c, P_ref, P_cdamp = self.ledger(theta, dtheta, ref, tau)
         return ControlActions(tau=tau, M=np.zeros((n, N)), force=np.zeros((n, 2)), x_des=x_des, v_des=v_des,
-                              U_c=0.0, P_plant=float(tau @ dtheta), P_ref=0.0, P_cdamp=0.0)
+                              U_c=U_c, P_plant=float(tau @ dtheta), P_ref=P_ref, P_cdamp=P_cdamp)
+
+    def ledger(self, theta, dtheta, ref, tau):
+        """``(U_c J, P_ref W, P_cdamp W)`` of the law's storage, so that ``dU_c/dt + P_cdamp = P_ref -
+        P_plant``; a law without a storage function reports zeros (and no passivity verdict)."""
+        return 0.0, 0.0, 0.0
+
+    #: Whether :meth:`ledger` is a storage function (the passivity observer then applies).
+    has_storage = False
 
 
 class JointPD(JointSpaceLaw):
     """Collocated PD on the joint angles: ``tau = Kp e + Kd de`` (``Kp`` N m/rad, ``Kd`` N m s/rad)."""
 
     name = "JointPD"
+    has_storage = True
 
     def torque(self, theta, dtheta, phi, dphi, ref):
         return self.Kp * (ref[0] - theta) + self.Kd * (ref[1] - dtheta)
+
+    def ledger(self, theta, dtheta, ref, tau):
+        """Virtual joint springs ``U_c = 1/2 sum Kp e^2``, the reference's power ``tau . dtheta_r`` and the
+        dissipated rest ``(tau - Kp e) . de`` (``Kd de^2`` below the actuator limit)."""
+        e, de = ref[0] - theta, ref[1] - dtheta
+        return 0.5 * float(self.Kp @ (e * e)), float(tau @ ref[1]), float((tau - self.Kp * e) @ de)
 
 
 class ComputedTorque(JointSpaceLaw):

@@ -381,24 +381,37 @@ def write_system(plant_fmu, controller_fmu, n_links: int, n_segments: int, path,
 
 def build_system(n_links: int = 2, n_segments: int = 4, discretization: str = "paper",
                  out_dir: str | Path = ".", plant_parameters=None, controller_parameters=None,
-                 stop_time=None, reuse: bool = False, kind: str = "torque", fmi_version: int = 2) -> dict:
+                 stop_time=None, reuse: bool = False, kind: str = "torque", fmi_version: int = 2,
+                 controller: str = "energy") -> dict:
     """Build both FMUs and ``FlexibleArmSystem_<tag>.ssp`` (FMI 3.0: ``..._fmi3.fmu`` and ``..._fmi3.ssp``;
     the system addresses the FMI 3.0 arrays element by element, as SSP 1.0 has no arrays).
 
     ``reuse=True`` keeps FMUs already in ``out_dir`` (they depend only on the
-    topology and the project's sources). Returns the paths as
+    topology and the project's sources). ``controller``: a name of :mod:`harness.controllers`;
+    another than ``energy`` builds its own controller FMU and ``FlexibleArmSystem_<tag>_<Model>.ssp``
+    (torque systems only). Returns the paths as
     ``{"plant": ..., "controller": ..., "ssp": ...}``.
     """
     out_dir = Path(out_dir)
     fmi_version = check_fmi_version(fmi_version)
     tag = topology_tag(n_links, n_segments, discretization)
     plant = out_dir / f"FlexibleArm_{tag}{fmi_suffix(fmi_version)}.fmu"
-    ctrl = out_dir / f"EnergyController_{tag}{fmi_suffix(fmi_version)}.fmu"
+    from harness.controllers import build_controller_fmu, controller_spec
+
+    spec = controller_spec(controller)
+    if not spec.energy and kind != "torque":
+        raise ParameterError("system", kind, f"the {controller} controller has no virtual springs to hand across: "
+                             "only the torque system")
+    ctrl = out_dir / f"{spec.model}_{tag}{fmi_suffix(fmi_version)}.fmu"
     if not (reuse and plant.exists()):
         plant = build_plant(n_links, n_segments, discretization, out_dir, fmi_version)
     if not (reuse and ctrl.exists()):
-        ctrl = build_controller(n_links, n_segments, discretization, out_dir, fmi_version)
-    suffix = ("" if kind == "torque" else f"_{kind}") + fmi_suffix(fmi_version)
+        ctrl = build_controller_fmu(controller, n_links, n_segments, discretization, out_dir, fmi_version)
+    suffix = ("" if kind == "torque" else f"_{kind}") + ("" if spec.energy else f"_{spec.model}")
+    if spec.shaping:
+        suffix += ("", "_ZV", "_ZVD")[spec.shaping]
+        controller_parameters = {"shaping": spec.shaping, **(controller_parameters or {})}
+    suffix += fmi_suffix(fmi_version)
     ssp = write_system(plant, ctrl, n_links, n_segments, out_dir / f"FlexibleArmSystem_{tag}{suffix}.ssp",
                        plant_parameters, controller_parameters, stop_time, kind)
     return {"plant": plant, "controller": ctrl, "ssp": ssp}

@@ -70,6 +70,12 @@ class Scenario:
     #: The plant FMU's relative tolerance (absolute = tolerance / 100).
     tolerance: float = 1e-8
     plant: dict = field(default_factory=dict)
+    #: The controller (a name of :mod:`harness.controllers`), its FMU parameters beyond the
+    #: scenario's (gains, ``tau_max[i]``, ...), and where its nominal model differs from
+    #: ``plant`` (the model-based laws are given the plant's parameters unless told otherwise).
+    controller: str = "energy"
+    gains: dict = field(default_factory=dict)
+    nominal: dict = field(default_factory=dict)
 
     def arm_parameters(self) -> ArmParameters:
         return ArmParameters(n_links=2, n_segments=self.n_segments,
@@ -90,10 +96,11 @@ class Scenario:
             plant[name] = float(getattr(p, name))
         plant.update({f"theta0[{i + 1}]": float(theta0[i]) for i in range(2)})
         ctrl = {"trajectory": int(self.trajectory), "T_task": float(self.T_task), "elbow": int(self.elbow)}
+        from harness.controllers import controller_parameters
+
         for i in range(2):
             ctrl[f"L[{i + 1}]"] = float(p.L[i])
-            ctrl[f"Kc[{i + 1}]"] = float(self.Kc)
-            ctrl[f"Cc[{i + 1}]"] = float(self.Cc)
+        ctrl.update(controller_parameters(self.controller, p.replace(**self.nominal), self.Kc, self.Cc, self.gains))
         return {"plant": plant, "controller": ctrl}
 
 
@@ -121,6 +128,10 @@ def make_scenario(name: str, **overrides) -> Scenario:
     check_topology(2, sc.n_segments, sc.discretization)  # before anything of that size is made
     sc.arm_parameters()  # validate now, naming the parameter
     sc.trajectory_model()
+    if sc.controller != "energy" or sc.gains or sc.nominal:
+        from harness.controllers import controller_parameters
+
+        controller_parameters(sc.controller, sc.arm_parameters().replace(**sc.nominal), sc.Kc, sc.Cc, sc.gains)
     if sc.integrator not in METHODS:
         raise ParameterError("integrator", sc.integrator, f"must be one of {', '.join(METHODS)}")
     for k in ("Kc", "Cc", "T_task", "stop_time", "tolerance"):
@@ -248,7 +259,10 @@ def summarize(result, scenario: Scenario, run_time: float, extra: dict | None = 
     # the passivity observer of the co-simulated system (the controller's own account, as for a
     # moving reference): its minimum (J) and the verdict of harness.verification.checks.check_cosim_passivity
     s["passivity_min_J"] = float(np.min(ck.passivity_observer(r)))
-    s["passive"] = bool(ck.check_cosim_passivity(r).passed)
+    from harness.controllers import controller_spec
+
+    # a law without a storage function (computed torque, composite) has no passivity verdict
+    s["passive"] = bool(ck.check_cosim_passivity(r).passed) if controller_spec(scenario.controller).storage else None
     if extra:
         s.update(extra)
     return s
@@ -271,17 +285,20 @@ class PreparedSystems:
         #: wall time (s) spent building and extracting, per (topology tag, kind)
         self.prepare_s: dict = {}
 
-    def get(self, n_segments: int, discretization: str, kind: str):
+    def get(self, n_segments: int, discretization: str, kind: str, controller: str = "energy"):
         """``(system, work_dir, paths)``: the read system, the folder its FMUs are extracted
         into, and the built files (:func:`harness.build.build_system`)."""
         from harness.build import build_system, topology_tag
+        from harness.controllers import controller_spec
         from harness.engine.ssp import read_ssp
 
-        key = (topology_tag(2, n_segments, discretization), kind)
+        model = controller_spec(controller).model
+        key = (topology_tag(2, n_segments, discretization), kind) + (() if model == "EnergyController" else (model,))
         if key not in self._systems:
             t0 = time.perf_counter()
-            paths = build_system(2, n_segments, discretization, self.folder / "fmus", reuse=True, kind=kind)
-            root = self.folder / f"{key[0]}_{kind}"
+            paths = build_system(2, n_segments, discretization, self.folder / "fmus", reuse=True, kind=kind,
+                                 controller=controller_spec(controller).base)
+            root = self.folder / "_".join((key[0], kind) + key[2:])
             system = read_ssp(paths["ssp"], root / "ssp")
             self._systems[key] = (system, root / "instances", paths)
             self.prepare_s[key] = time.perf_counter() - t0
@@ -316,37 +333,44 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
     csv_path = out_dir / "results.csv"
     t0 = time.perf_counter()
     extra = {"engine": engine}
-    if engine == "reference":
+    if engine == "reference" and sc.controller == "energy":
         result = reference_run(sc, output_interval=output_interval)
         _write_csv(result, csv_path)
+    elif engine == "reference" and sc.controller != "energy":
+        raise ParameterError("engine", engine, f"the monolithic reference runs the energy-based law only, not "
+                             f"{sc.controller}")
     elif engine in ("fmpy", "libcosim"):
         build_dir = Path(build_dir) if build_dir is not None else out_dir / "fmus"
         params = sc.fmu_parameters()
         if coupling not in SCHEMES:
             raise ParameterError("coupling", coupling, f"must be one of {', '.join(SCHEMES)}")
         kind, base = SCHEMES[coupling]
+        from harness.controllers import check_coupling, law_monitor
+
+        check_coupling(sc.controller, coupling)
         if systems is not None and engine == "fmpy":
-            system, work_dir, paths = systems.get(sc.n_segments, sc.discretization, kind)
+            system, work_dir, paths = systems.get(sc.n_segments, sc.discretization, kind, sc.controller)
             ssp, start_values = system, params
         else:
             paths = build_system(2, sc.n_segments, sc.discretization, build_dir, reuse=True,
                                  plant_parameters=params["plant"], controller_parameters=params["controller"],
-                                 stop_time=sc.stop_time, kind=kind)
+                                 stop_time=sc.stop_time, kind=kind, controller=sc.controller)
             ssp, start_values, work_dir = paths["ssp"], None, None
         if engine == "libcosim":
             base = "jacobi"  # libcosim's fixed-step algorithm
             coupling = "jacobi" if kind == "torque" else "interface-jacobi"
-        extra.update({"step": step, "coupling": coupling, "ssp": str(paths["ssp"]),
+        monitor = energy_monitor(Kc=sc.Kc) if sc.controller == "energy" else law_monitor()
+        extra.update({"controller": sc.controller, "step": step, "coupling": coupling, "ssp": str(paths["ssp"]),
                       "tag": topology_tag(2, sc.n_segments, sc.discretization)})
         try:
             if engine == "libcosim":
                 from harness.engine.libcosim_engine import cosimulate_libcosim
                 result = cosimulate_libcosim(paths["ssp"], sc.stop_time, step, output_interval=output_interval,
-                                             csv_path=csv_path, progress=progress, monitor=energy_monitor(Kc=sc.Kc))
+                                             csv_path=csv_path, progress=progress, monitor=monitor)
             else:
                 result = cosimulate(ssp, sc.stop_time, step, coupling=base, parameters=start_values,
                                     output_interval=output_interval, csv_path=csv_path,
-                                    progress=progress, monitor=energy_monitor(Kc=sc.Kc), work_dir=work_dir)
+                                    progress=progress, monitor=monitor, work_dir=work_dir)
         except CoSimulationError as exc:
             summary = {"scenario": sc.name, "failed": True, "interrupted": isinstance(exc, CoSimulationInterrupted),
                        "error": str(exc), "failed_at_s": exc.time, "results": str(csv_path),

@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from fmu_src.controller import EnergyController
+from fmu_src.joint_control import check_gain, saturate
 from fmu_src.model import ArmModel
 from fmu_src.parameters import LINK_PARAMETERS, ArmParameters, ParameterError
 from fmu_src.slaves._fmi import DefaultExperiment, ModelSlave
@@ -73,6 +74,7 @@ class EnergyControllerModel(ModelSlave):
         self.declare("L", "parameter", L_default, L_unit, "link length (must match the plant)", link)
         self.declare("Kc", "parameter", 4e5, "N/m", "virtual spring stiffness at the tip of link i", link)
         self.declare("Cc", "parameter", 0.0, "N.s/m", "virtual damper at the tip of link i", link)
+        self.declare("tau_max", "parameter", 0.0, "N.m", "actuator limit of joint i (0: no limit)", link)
         self.declare_integer("trajectory", 0, "0 hold theta_hold, 1 straight line (eq. 18), "
                                               "2 closed loop (eq. 19)")
         self.declare("T_task", "parameter", 2.0, "s", "task time T_s of the motion law (eq. 17)")
@@ -105,6 +107,7 @@ class EnergyControllerModel(ModelSlave):
         traj = Trajectory(int(self.trajectory), params.L, T_task=float(v("T_task")[()]),
                           elbow=int(self.elbow), theta_hold=v("theta_hold").copy())
         self.law = EnergyController(ArmModel(params), v("Kc").copy(), v("Cc").copy(), traj)
+        self.tau_max = check_gain("tau_max", v("tau_max"), n)
         self.time = self.start_time
         self.failed_message = None
         self._evaluate(self.time)
@@ -139,7 +142,13 @@ class EnergyControllerModel(ModelSlave):
         acts = self.law.actions(v("theta"), v("dtheta"), v("phi"), v("dphi"), t, desired=(x_des, v_des))
         if not (np.all(np.isfinite(acts.tau)) and np.all(np.isfinite(acts.M))):
             raise ArithmeticError("control law produced a non-finite action")
-        v("tau")[...] = acts.tau
+        tau = saturate(acts.tau, self.tau_max)
+        # the torque the actuator did not deliver, booked with the damper so that the ledger
+        # dU_c/dt + P_cdamp = P_ref - P_plant still closes
+        cut = float((acts.tau - tau) @ v("dtheta"))
+        acts.P_plant -= cut
+        acts.P_cdamp += cut
+        v("tau")[...] = tau
         v("M")[...] = acts.M
         v("x_des")[...] = acts.x_des[:, 0]
         v("y_des")[...] = acts.x_des[:, 1]
