@@ -40,6 +40,12 @@ def _cmd_build(args) -> int:
     from harness.build import build_system
 
     out = _output_folder(args.out)
+    if args.controller != "energy":  # a law without virtual springs: the torque system only
+        paths = build_system(args.links, args.segments, args.discretization, out, fmi_version=args.fmi_version,
+                             controller=args.controller)
+        for p in paths.values():
+            print(p)
+        return 0
     paths = build_system(args.links, args.segments, args.discretization, out, fmi_version=args.fmi_version)
     # The interface system reuses the same two FMUs, connected by their interface variables.
     paths["ssp_interface"] = build_system(args.links, args.segments, args.discretization, out,
@@ -89,7 +95,7 @@ def _cmd_simulate(args) -> int:
     from harness.scenarios import run_scenario
 
     overrides = _parse_set(args.set)
-    for name in ("Kc", "Cc", "T_task", "stop_time", "elbow", "discretization", "integrator"):
+    for name in ("Kc", "Cc", "T_task", "stop_time", "elbow", "discretization", "integrator", "controller"):
         value = getattr(args, name)
         if value is not None:
             overrides[name] = value
@@ -175,6 +181,11 @@ def make_parser() -> argparse.ArgumentParser:
                    help="FMI version of the FMUs (default 2); 3 writes the FMI 3.0 twins, named *_fmi3.fmu "
                         "and *_fmi3.ssp, which run on flexarm's master and fmpy")
     b.add_argument("--out", default=".", help="output folder (default .)")
+    from harness.controllers import CONTROLLERS
+
+    b.add_argument("--controller", choices=tuple(CONTROLLERS), default="energy",
+                   help="the controller FMU (default energy, the paper's law; the others build their torque "
+                        "system only, see docs/controllers.md)")
     b.set_defaults(func=_cmd_build)
 
     from harness.scenarios import DEFAULT_OUTPUT_INTERVAL, DEFAULT_STEP, SCENARIOS, SCHEMES
@@ -208,6 +219,9 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--integrator", choices=METHODS, default=None,
                    help="the plant FMU's step integrator (default auto: DOPRI5 or BDF5 from the chain's "
                         "stiffness and the tolerance)")
+    s.add_argument("--controller", choices=tuple(CONTROLLERS), default=None,
+                   help="the control law (default energy; pd, computed-torque, composite and their shaped "
+                        "variants need --coupling gauss-seidel or jacobi)")
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="plant parameter override")
     s.add_argument("--out", default="results", help="output folder (default ./results)")
     s.add_argument("--quiet", action="store_true", help="no progress display")
@@ -248,6 +262,10 @@ def make_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", required=True, metavar="DIR", help="output folder (results.csv, summary.json)")
     c.add_argument("--quiet", action="store_true", help="no progress display")
     c.set_defaults(func=_cmd_cosim)
+
+    from harness.cli_compare import add_compare_parser
+
+    add_compare_parser(sub)
 
     v = sub.add_parser("verify", help="run the verification checks and write the report")
     v.add_argument("--out", default="verification", help="output folder (default ./verification)")

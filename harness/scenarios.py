@@ -107,6 +107,8 @@ class Scenario:
 SCENARIOS = {
     "straight": Scenario("straight", STRAIGHT, T_task=2.0, stop_time=2.0, Kc=4e5, Cc=0.0),
     "loop": Scenario("loop", LOOP, T_task=4.0, stop_time=4.0, Kc=4e5, Cc=1e3),
+    # a point-to-point move: the straight path's end points in 1 s, then 1.5 s at rest
+    "rest": Scenario("rest", STRAIGHT, T_task=1.0, stop_time=2.5, Kc=4e5, Cc=1e3),
 }
 
 

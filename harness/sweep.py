@@ -72,7 +72,8 @@ class SpecError(ValueError):
 #: ``SCALAR_PARAMETERS``) are numbers, per-link ones also a list with a value per link.
 OPTIONS = {"coupling": "choice", "step": "number", "stop_time": "number", "output_interval": "number",
            "segments": "integer", "discretization": "choice", "Kc": "number", "Cc": "number",
-           "T_task": "number", "elbow": "integer", "integrator": "choice", "tolerance": "number"}
+           "T_task": "number", "elbow": "integer", "integrator": "choice", "tolerance": "number",
+           "controller": "choice"}
 #: Top-level keys of a spec.
 TOP_KEYS = ("scenario", "timeout", "fixed", "grid", "sample")
 #: Default time limit of one run (s).
@@ -206,6 +207,9 @@ def check_run(scenario: str, settings: dict) -> None:
     if kw.get("elbow", -1) not in (1, -1):
         raise ParameterError("elbow", kw["elbow"], "must be 1 or -1")
     sc = make_scenario(scenario, **kw)
+    from harness.controllers import check_coupling
+
+    check_coupling(sc.controller, coupling)
     step = DEFAULT_STEP if step is None else step
     default_interval = output_interval_for(step)  # checks the step
     if interval is not None and not (math.isfinite(interval) and interval > 0):
@@ -378,7 +382,7 @@ def row_from_summary(summary: dict) -> dict:
            "max_tip_error_m": max(summary["max_tip_error_m"].values()),
            "coupling_energy_J": summary["coupling_energy_J"], "passivity_min_J": summary["passivity_min_J"],
            "run_time_s": summary["run_time_s"], "passive": summary["passive"], "end_time_s": summary["stop_time"]}
-    return {k: v for k, v in row.items() if isinstance(v, bool) or math.isfinite(v)}
+    return {k: v for k, v in row.items() if isinstance(v, bool) or (v is not None and math.isfinite(v))}
 
 
 def _finite_part(result):
@@ -485,8 +489,8 @@ def runner_main() -> None:
             request = _receive(0)
             prepared = dict(systems.prepare_s)
             if "prepare" in request:  # build and extract ahead of the runs
-                for n_segments, discretization, kind in request["prepare"]:
-                    systems.get(n_segments, discretization, kind)
+                for key in request["prepare"]:  # (n_segments, discretization, kind[, controller])
+                    systems.get(*key)
                 out = {}
             else:
                 out = execute_run(request["scenario"], request["settings"], systems, work, request.get("keep", False))
@@ -885,6 +889,8 @@ def systems_of(spec: SweepSpec, runs) -> list:
         st = spec.settings(run)
         key = (int(st.get("segments", 4)), st.get("discretization", "paper"),
                SCHEMES[st.get("coupling", "gauss-seidel")][0])
+        if st.get("controller", "energy") != "energy":
+            key += (st["controller"],)
         if key not in out:
             out.append(key)
     return out

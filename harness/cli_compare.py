@@ -1,0 +1,60 @@
+"""``flexarm compare``: its options and command (kept apart from :mod:`harness.cli`)."""
+from __future__ import annotations
+
+import os
+import sys
+
+
+def _cmd_compare(args) -> int:
+    from harness.cli import UsageError, _output_folder
+    from harness.compare import run_compare
+
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: must be >= 1")
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    segments = [int(s) for item in (args.segments or ["4"]) for s in str(item).split(",")]
+    out = _output_folder(args.out)
+    try:
+        res = run_compare(args.scenario, out, controllers=controllers, mismatch=args.mismatch, segments=segments,
+                          scheduler=args.scheduler, workers=args.workers or min(2, os.cpu_count() or 1),
+                          budget=args.budget, seed=args.seed, step=args.step, tau_max=args.tau_max,
+                          gains=args.gains, T_task=args.T_task, figures=not args.no_figures)
+    except KeyboardInterrupt:
+        print(f"flexarm: interrupted; nothing of the comparison was written to {out}", file=sys.stderr)
+        return 130
+    bad = [r for r in res["rows"] if r["status"] != "ok"]
+    print(f"compare {args.scenario}: {len(res['rows'])} rows ({len(bad)} not ok) from {res['runs']} runs in "
+          f"{res['wall_s']:.0f} s; table in {out / 'comparison.csv'}, report in {out / 'comparison.md'}")
+    return 0
+
+
+def add_compare_parser(sub) -> None:
+    from harness.compare import DEFAULT_BUDGET, DEFAULT_CONTROLLERS, DEFAULT_STEP
+    from harness.scenarios import SCENARIOS
+
+    p = sub.add_parser("compare", help="the energy-based law against PD, computed torque, composite control "
+                                       "and input shaping, tuned alike (see docs/controllers.md)",
+                       description="Tune every controller with the same budget on the nominal plant, run the "
+                                   "tuned laws on the nominal and on mismatched plants, and write "
+                                   "DIR/comparison.csv, DIR/comparison.md, DIR/gains.json and figures.")
+    p.add_argument("scenario", choices=sorted(SCENARIOS))
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
+                   help=f"comma-separated (default {','.join(DEFAULT_CONTROLLERS)})")
+    p.add_argument("--mismatch", action="append", metavar="NAME=LOW:HIGH:N",
+                   help="factors on a plant parameter the controllers do not know (repeatable; e.g. "
+                        "m_payload=0.5:2:5, EI=0.7:1.3:5, k_f=0:1:2 for friction off/on)")
+    p.add_argument("--segments", action="append", metavar="N", help="bars per link (repeatable; default 4)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="a running Dask scheduler")
+    p.add_argument("--workers", type=int, default=None, metavar="N", help="local workers (default 2)")
+    p.add_argument("--budget", type=int, default=DEFAULT_BUDGET, help=f"tuning runs per law (default {DEFAULT_BUDGET})")
+    p.add_argument("--seed", type=int, default=0, help="seed of the tuning's draws (default 0)")
+    p.add_argument("--step", type=float, default=DEFAULT_STEP,
+                   help=f"communication step of every law, s (default {DEFAULT_STEP:g})")
+    p.add_argument("--tau-max", dest="tau_max", type=float, default=0.0,
+                   help="actuator limit of every joint and law, N m (default 0: none)")
+    p.add_argument("--T-task", dest="T_task", type=float, default=None, help="move time, s (default the scenario's)")
+    p.add_argument("--gains", metavar="GAINS.json", default=None,
+                   help="skip the tuning: the gains.json of an earlier compare")
+    p.add_argument("--no-figures", action="store_true")
+    p.set_defaults(func=_cmd_compare)
