@@ -294,10 +294,12 @@ class CompositeControl(ComputedTorque):
         m = self.flex
         q = m.coordinates_from(theta, phi)
         dq = m.coordinates_from(dtheta, dphi)
-        Mt, _ = self._split_mass(q)
+        # only the joint columns of the mass matrix are needed: O(n_q^2), not the whole product
+        # (P's joint columns are the identity on theta)
+        cols = self._P.T @ (m.T.T @ (m.mass_matrix_z(m.T @ q) @ m.T[:, :n]))
         nt = self._P.T @ (m.velocity_terms(q, dq) - m.gravity_forces(q))
-        acc = np.linalg.solve(Mt[:n, :n], tau_s - nt[:n])
-        return -Mt[n:, :n] @ acc - nt[n:]
+        acc = np.linalg.solve(cols[:n], tau_s - nt[:n])
+        return -cols[n:] @ acc - nt[n:]
 
     def torque(self, theta, dtheta, phi, dphi, ref):
         tau_s = self.slow_torque(theta, dtheta, ref)
