@@ -18,7 +18,8 @@ def _cmd_compare(args) -> int:
         res = run_compare(args.scenario, out, controllers=controllers, mismatch=args.mismatch, segments=segments,
                           scheduler=args.scheduler, workers=args.workers or min(2, os.cpu_count() or 1),
                           budget=args.budget, seed=args.seed, step=args.step, tau_max=args.tau_max,
-                          gains=args.gains, T_task=args.T_task, figures=not args.no_figures)
+                          gains=args.gains, T_task=args.T_task, figures=not args.no_figures,
+                          discretization=args.discretization)
     except KeyboardInterrupt:
         print(f"flexarm: interrupted; nothing of the comparison was written to {out}", file=sys.stderr)
         return 130
@@ -30,6 +31,7 @@ def _cmd_compare(args) -> int:
 
 def add_compare_parser(sub) -> None:
     from harness.compare import DEFAULT_BUDGET, DEFAULT_CONTROLLERS, DEFAULT_STEP
+    from fmu_src.parameters import DISCRETIZATIONS
     from harness.scenarios import SCENARIOS
 
     p = sub.add_parser("compare", help="the energy-based law against PD, computed torque, composite control "
@@ -45,6 +47,7 @@ def add_compare_parser(sub) -> None:
                    help="factors on a plant parameter the controllers do not know (repeatable; e.g. "
                         "m_payload=0.5:2:5, EI=0.7:1.3:5, k_f=0:1:2 for friction off/on)")
     p.add_argument("--segments", action="append", metavar="N", help="bars per link (repeatable; default 4)")
+    p.add_argument("--discretization", choices=DISCRETIZATIONS, default="paper")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="a running Dask scheduler")
     p.add_argument("--workers", type=int, default=None, metavar="N", help="local workers (default 2)")
     p.add_argument("--budget", type=int, default=DEFAULT_BUDGET, help=f"tuning runs per law (default {DEFAULT_BUDGET})")

@@ -184,18 +184,19 @@ def cost(m: dict | None) -> float:
 
 # ------------------------------------------------------------------ runs
 def run_settings(controller: str, gains: dict, segments: int, step: float, T_task: float, stop_time: float,
-                 tau_max: float, factors: dict, base_plant: dict) -> dict:
+                 tau_max: float, factors: dict, base_plant: dict, discretization: str = "paper") -> dict:
     """The ``flexarm simulate`` settings of one run: the plant is the nominal one scaled by
     ``factors``; the controller keeps the nominal model."""
     from fmu_src.parameters import ArmParameters
 
-    nominal = ArmParameters(n_links=2, n_segments=segments, **base_plant)
+    nominal = ArmParameters(n_links=2, n_segments=segments, discretization=discretization, **base_plant)
     plant = dict(base_plant)
     for name, f in factors.items():
         v = getattr(nominal, name)
         plant[name] = (v * f).tolist() if isinstance(v, np.ndarray) else float(v) * f
     g = dict(gains)
-    st = {"controller": controller, "segments": int(segments), "step": float(step), "T_task": float(T_task),
+    st = {"controller": controller, "segments": int(segments), "discretization": discretization,
+          "step": float(step), "T_task": float(T_task),
           "stop_time": float(stop_time),
           "coupling": "gauss-seidel", **plant}
     if controller == "energy":
@@ -245,7 +246,7 @@ def _row_metrics(res, T_task, controller):
 def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatch=None, segments=(4,),
                 scheduler=None, workers=None, budget: int = DEFAULT_BUDGET, seed: int = 0, step: float = DEFAULT_STEP,
                 tau_max: float = 0.0, gains=None, T_task=None, timeout: float = 1800.0, figures: bool = True,
-                progress: bool = False) -> dict:
+                progress: bool = False, discretization: str = "paper") -> dict:
     """Run the study (see the module docstring); returns ``{"rows", "gains", "wall_s", ...}``."""
     from harness.controllers import check_coupling, controller_spec
     from harness.scenarios import make_scenario
@@ -269,7 +270,7 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
     T = base.T_task
     stop = T + SETTLE_WINDOW
     for n in segments:
-        make_scenario(scenario, n_segments=n, T_task=T, stop_time=stop)
+        make_scenario(scenario, n_segments=n, T_task=T, stop_time=stop, discretization=discretization)
     grid = mismatch if isinstance(mismatch, dict) else parse_mismatch(mismatch)
     cases = mismatch_cases(grid)
     out = Path(out_dir)
@@ -285,7 +286,7 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
                 if f"{c}/{n}" in tuned:
                     continue
                 for k, g in enumerate(candidates(c, budget, seed)):
-                    jobs.append(((c, n, k, json.dumps(g)), run_settings(c, g, n, step, T, stop, tau_max, {}, {})))
+                    jobs.append(((c, n, k, json.dumps(g)), run_settings(c, g, n, step, T, stop, tau_max, {}, {}, discretization)))
         done = _evaluate(client, scenario, jobs, timeout, False)
         best = {}
         for (c, n, k, gj), res in sorted(done.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2])):
@@ -304,7 +305,8 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
         for n in segments:
             for c in controllers:
                 for case, factors in cases:
-                    jobs.append(((c, n, case), run_settings(c, tuned[f"{c}/{n}"], n, step, T, stop, tau_max, factors, {})))
+                    jobs.append(((c, n, case), run_settings(c, tuned[f"{c}/{n}"], n, step, T, stop, tau_max, factors, {},
+                                                       discretization)))
         done = _evaluate(client, scenario, jobs, timeout, figures)
         for (c, n, case), res in done.items():
             m, data = _row_metrics(res, T, c)
@@ -333,7 +335,8 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
     if figures:
         from harness.compare_figures import comparison_figures
         paths = comparison_figures(rows, traces, grid, out)
-    summary = {"scenario": scenario, "controllers": controllers, "segments": segments, "cases": [c for c, _ in cases],
+    summary = {"scenario": scenario, "controllers": controllers, "segments": segments, "discretization": discretization,
+               "cases": [c for c, _ in cases],
                "budget": budget, "seed": seed, "step": step, "tau_max": tau_max, "T_task": T, "stop_time": stop,
                "runs": len(rows) + len(tuning_rows), "wall_s": wall, "gains": tuned, "figures": [str(p) for p in paths]}
     (out / "comparison.md").write_text(report(summary, rows))
@@ -372,7 +375,7 @@ def report(summary: dict, rows: list) -> str:
     """``comparison.md``: the settings, the tuned gains, the nominal table and the robustness."""
     lines = [f"# flexarm compare {summary['scenario']}", "",
              f"Controllers {', '.join(summary['controllers'])}; {', '.join(f'2x{n}' for n in summary['segments'])} "
-             f"bars; torque coupling (Gauss-Seidel) at {summary['step']:g} s for every law; actuator limit "
+             f"bars ({summary['discretization']} discretization); torque coupling (Gauss-Seidel) at {summary['step']:g} s for every law; actuator limit "
              f"{summary['tau_max'] or 'none'}; move {summary['T_task']:g} s, run to {summary['stop_time']:g} s; "
              f"tuning budget {summary['budget']} runs per law (seed {summary['seed']}); {summary['runs']} runs in "
              f"{summary['wall_s']:.0f} s.", "", "## Tuned gains", ""]
