@@ -264,7 +264,10 @@ def summarize(result, scenario: Scenario, run_time: float, extra: dict | None = 
     from harness.controllers import controller_spec
 
     # a law without a storage function (computed torque, composite) has no passivity verdict
-    s["passive"] = bool(ck.check_cosim_passivity(r).passed) if controller_spec(scenario.controller).storage else None
+    if controller_spec(scenario.controller).storage:
+        s["passive"] = bool(ck.check_cosim_passivity(r).passed)
+    else:  # without a storage function the ledger above is the arm's energy balance, not the coupling's
+        s.update(passive=None, coupling_energy_J=None, max_abs_coupling_energy_J=None, passivity_min_J=None)
     if extra:
         s.update(extra)
     return s

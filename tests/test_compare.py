@@ -106,3 +106,15 @@ def test_compare_end_to_end_small(tmp_path):
     ct = {r["case"]: r for r in rows if r["controller"] == "computed-torque" and r["status"] == "ok"}
     if len(ct) == 3:
         assert ct["nominal"]["rms_tip_error_m"] != ct["m_payload=x2"]["rms_tip_error_m"]
+
+
+def test_controller_is_a_sweep_option():
+    from harness.sweep import SpecError, parse_spec
+
+    spec = parse_spec('scenario = "rest"\n[fixed]\ncoupling = "gauss-seidel"\nstep = 1e-3\n'
+                      '[grid]\ncontroller = ["pd", "computed-torque", "energy"]\n')
+    assert [r["controller"] for r in spec.runs] == ["pd", "computed-torque", "energy"]
+    with pytest.raises(SpecError, match="controller"):
+        parse_spec('scenario = "rest"\n[grid]\ncontroller = ["pd", "lqr"]\n')
+    with pytest.raises(SpecError, match="coupling"):
+        parse_spec('scenario = "rest"\n[fixed]\ncoupling = "interface-jacobi"\n[grid]\ncontroller = ["pd"]\n')
