@@ -399,7 +399,7 @@ def build_system(n_links: int = 2, n_segments: int = 4, discretization: str = "p
     from harness.controllers import build_controller_fmu, controller_spec
 
     spec = controller_spec(controller)
-    if not spec.energy and kind != "torque":
+    if not spec.interface and kind != "torque":
         raise ParameterError("system", kind, f"the {controller} controller has no virtual springs to hand across: "
                              "only the torque system")
     ctrl = out_dir / f"{spec.model}_{tag}{fmi_suffix(fmi_version)}.fmu"
@@ -407,10 +407,9 @@ def build_system(n_links: int = 2, n_segments: int = 4, discretization: str = "p
         plant = build_plant(n_links, n_segments, discretization, out_dir, fmi_version)
     if not (reuse and ctrl.exists()):
         ctrl = build_controller_fmu(controller, n_links, n_segments, discretization, out_dir, fmi_version)
-    suffix = ("" if kind == "torque" else f"_{kind}") + ("" if spec.energy else f"_{spec.model}")
-    if spec.shaping:
-        suffix += ("", "_ZV", "_ZVD")[spec.shaping]
-        controller_parameters = {"shaping": spec.shaping, **(controller_parameters or {})}
+    suffix = ("" if kind == "torque" else f"_{kind}") + ("" if spec.energy else f"_{spec.model}") + spec.suffix
+    if spec.fixed:
+        controller_parameters = {**dict(spec.fixed), **(controller_parameters or {})}
     suffix += fmi_suffix(fmi_version)
     ssp = write_system(plant, ctrl, n_links, n_segments, out_dir / f"FlexibleArmSystem_{tag}{suffix}.ssp",
                        plant_parameters, controller_parameters, stop_time, kind)

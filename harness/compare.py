@@ -43,6 +43,7 @@ COLUMNS = ("controller", "case", "status", "rms_tip_error_m", "max_tip_error_m",
 #: keeps the ratio of the law's default gains (``pd``: 0.4 and 1/3, the elbow carrying less).
 GAIN_RANGES = {
     "energy": {"Kc": (1e3, 4e5), "Cc": (1.0, 3e3)},
+    "energy-joints": {"Kc": (1e3, 4e5), "Cc": (1.0, 3e3)},
     "pd": {"Kp": (2.0, 200.0), "Kd": (0.2, 50.0)},
     "computed-torque": {"Kp": (1.0, 400.0), "Kd": (1.0, 60.0)},
     "composite": {"Kp": (1.0, 400.0), "Kd": (1.0, 60.0), "fast_gain": (0.03, 3.0)},
@@ -199,7 +200,7 @@ def run_settings(controller: str, gains: dict, segments: int, step: float, T_tas
           "step": float(step), "T_task": float(T_task),
           "stop_time": float(stop_time),
           "coupling": "gauss-seidel", **plant}
-    if controller == "energy":
+    if "Kc" in g:  # the energy-based law's gains are scenario options
         st["Kc"], st["Cc"] = float(g.pop("Kc")), float(g.pop("Cc"))
     if tau_max > 0:
         g["tau_max"] = float(tau_max)

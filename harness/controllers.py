@@ -25,22 +25,27 @@ from fmu_src.parameters import ParameterError
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """A controller: its FMU model, the slave module, the ``shaping`` it runs with, its gains."""
+    """A controller: its FMU model, the slave module, the ``shaping`` it runs with, its tuned gains,
+    the law it is a variant of (``base``), FMU parameters it fixes, and its systems' name suffix."""
 
     name: str
     model: str
     module: str
     shaping: int = 0
     gains: tuple = ()
+    base: str = ""
+    fixed: tuple = ()
+    suffix: str = ""
 
     @property
     def energy(self) -> bool:
         return self.model == "EnergyController"
 
     @property
-    def base(self) -> str:
-        """The unshaped law's name (the FMU is the same)."""
-        return self.name.rsplit("-", 1)[0] if self.shaping else self.name
+    def interface(self) -> bool:
+        """Whether its virtual springs can be handed across (the interface systems): the paper's law
+        only, whose springs act on the whole arm as the plant integrates them."""
+        return self.name == "energy"
 
     @property
     def storage(self) -> bool:
@@ -57,13 +62,18 @@ _BASE = {
 }
 _SHAPED = {"zv": 1, "zvd": 2}
 
-#: Every name: the base laws and the shaped variants of the joint-space ones.
+#: Every name: the base laws, the shaped variants of the joint-space ones, and ``energy-joints``,
+#: the energy-based law through the joint torques alone (``moments`` = 0: the comparators' actuators).
 CONTROLLERS = {}
 for _name, (_model, _module, _gains) in _BASE.items():
-    CONTROLLERS[_name] = ControllerSpec(_name, _model, _module, 0, _gains)
+    CONTROLLERS[_name] = ControllerSpec(_name, _model, _module, 0, _gains, _name,
+                                        (("moments", 1),) if _model == "EnergyController" else (("shaping", 0),))
     if _model != "EnergyController":
         for _suffix, _kind in _SHAPED.items():
-            CONTROLLERS[f"{_name}-{_suffix}"] = ControllerSpec(f"{_name}-{_suffix}", _model, _module, _kind, _gains)
+            CONTROLLERS[f"{_name}-{_suffix}"] = ControllerSpec(f"{_name}-{_suffix}", _model, _module, _kind, _gains,
+                                                               _name, (("shaping", _kind),), "_" + _suffix.upper())
+CONTROLLERS["energy-joints"] = ControllerSpec("energy-joints", "EnergyController", "energy_controller", 0,
+                                              ("Kc", "Cc"), "energy-joints", (("moments", 0),), "_joints")
 #: The FMU models, each built once per topology.
 MODELS = {spec.model: spec.module for spec in CONTROLLERS.values()}
 
@@ -80,7 +90,7 @@ def check_coupling(name: str, coupling: str) -> None:
     """Refuse an interface coupling for a law without virtual springs (every law but ``energy``):
     with it the plant would integrate the energy-based law's springs itself and the controller's
     torques would never reach the arm."""
-    if not controller_spec(name).energy and coupling.startswith("interface"):
+    if not controller_spec(name).interface and coupling.startswith("interface"):
         raise ParameterError("coupling", coupling, f"hands virtual springs across, which the {name} controller "
                              "does not have; use gauss-seidel or jacobi (the torque system)")
 
@@ -106,13 +116,14 @@ def controller_parameters(name: str, nominal, Kc: float, Cc: float, gains: dict 
     out = {}
     if spec.energy:
         allowed = {"Kc", "Cc", "tau_max"}
+        out.update(dict(spec.fixed))
         for i in range(n):
             out[f"Kc[{i + 1}]"], out[f"Cc[{i + 1}]"] = float(Kc), float(Cc)
     else:
         allowed = {"Kp", "Kd", "tau_max", "shaping", "shaping_modes"} | set(NOMINAL[spec.model])
         if spec.model == "CompositeControl":
             allowed.add("fast_gain")
-        out["shaping"] = spec.shaping
+        out.update(dict(spec.fixed))
         for pname in NOMINAL[spec.model]:
             v = getattr(nominal, pname)
             if getattr(v, "shape", ()) == (n,):
@@ -124,7 +135,7 @@ def controller_parameters(name: str, nominal, Kc: float, Cc: float, gains: dict 
         if base not in allowed:
             raise ParameterError(key, value, f"is not a parameter of the {name} controller "
                                  f"({', '.join(sorted(allowed))})")
-        if base in ("shaping", "shaping_modes"):
+        if base in ("shaping", "shaping_modes", "moments"):
             out[key] = int(value)
         elif "[" in key:
             out[key] = float(value)

@@ -364,7 +364,9 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
         if engine == "libcosim":
             base = "jacobi"  # libcosim's fixed-step algorithm
             coupling = "jacobi" if kind == "torque" else "interface-jacobi"
-        monitor = energy_monitor(Kc=sc.Kc) if sc.controller == "energy" else law_monitor()
+        from harness.controllers import controller_spec
+
+        monitor = energy_monitor(Kc=sc.Kc) if controller_spec(sc.controller).energy else law_monitor()
         extra.update({"controller": sc.controller, "step": step, "coupling": coupling, "ssp": str(paths["ssp"]),
                       "tag": topology_tag(2, sc.n_segments, sc.discretization)})
         try:

@@ -82,3 +82,27 @@ def test_energy_controller_fmu_clips_at_tau_max(fmu_dir):
 def test_a_law_without_virtual_springs_refuses_the_interface_system(tmp_path):
     with pytest.raises(ParameterError, match="interface"):
         build_system(2, 2, "paper", tmp_path, kind="interface", controller="pd")
+
+
+def test_energy_controller_through_the_joints_alone(fmu_dir):
+    """``moments`` = 0: the same joint torques, no moments, and the power of the moments it does not
+    apply booked with the damper, so the ledger still closes."""
+    from harness.build import build_controller
+
+    fmu = build_controller(2, N, "paper", fmu_dir)
+    rng = np.random.default_rng(2)
+    x = dict(zip(NAMES, np.concatenate([[0.05, -0.1], rng.normal(scale=0.3, size=2),
+                                        rng.normal(scale=5e-3, size=2 * N), rng.normal(scale=0.05, size=2 * N)])))
+    outs = ["tau[1]", "tau[2]", "M[1,1]", "M[2,3]", "P_plant", "P_cdamp", "P_ref", "U_c"]
+    got = {}
+    for moments in (1, 0):
+        with FMUInstance(fmu, "ctrl") as c:
+            c.initialize({"trajectory": 1, "T_task": 2.0, "elbow": -1, "Cc[1]": 50.0, "Cc[2]": 50.0,
+                          "moments": moments})
+            c.set(x)
+            c.do_step(0.01)
+            got[moments] = dict(zip(outs, c.get(outs)))
+    assert got[0]["tau[1]"] == got[1]["tau[1]"] and got[0]["tau[2]"] == got[1]["tau[2]"]
+    assert got[1]["M[1,1]"] != 0.0 and got[0]["M[1,1]"] == 0.0 and got[0]["M[2,3]"] == 0.0
+    assert got[0]["P_plant"] != pytest.approx(got[1]["P_plant"])
+    assert got[0]["P_plant"] + got[0]["P_cdamp"] == pytest.approx(got[1]["P_plant"] + got[1]["P_cdamp"], rel=1e-12)

@@ -75,6 +75,8 @@ class EnergyControllerModel(ModelSlave):
         self.declare("Kc", "parameter", 4e5, "N/m", "virtual spring stiffness at the tip of link i", link)
         self.declare("Cc", "parameter", 0.0, "N.s/m", "virtual damper at the tip of link i", link)
         self.declare("tau_max", "parameter", 0.0, "N.m", "actuator limit of joint i (0: no limit)", link)
+        self.declare_integer("moments", 1, "1: lumped moments M on every spring (the paper's law); 0: the joint "
+                                           "torques alone (M = 0), the actuators of a joint-space law")
         self.declare_integer("trajectory", 0, "0 hold theta_hold, 1 straight line (eq. 18), "
                                               "2 closed loop (eq. 19)")
         self.declare("T_task", "parameter", 2.0, "s", "task time T_s of the motion law (eq. 17)")
@@ -108,6 +110,8 @@ class EnergyControllerModel(ModelSlave):
                           elbow=int(self.elbow), theta_hold=v("theta_hold").copy())
         self.law = EnergyController(ArmModel(params), v("Kc").copy(), v("Cc").copy(), traj)
         self.tau_max = check_gain("tau_max", v("tau_max"), n)
+        if self.moments not in (0, 1):
+            raise ParameterError("moments", self.moments, "must be 1 (moments on every spring) or 0 (joint torques only)")
         self.time = self.start_time
         self.failed_message = None
         self._evaluate(self.time)
@@ -146,10 +150,14 @@ class EnergyControllerModel(ModelSlave):
         # the torque the actuator did not deliver, booked with the damper so that the ledger
         # dU_c/dt + P_cdamp = P_ref - P_plant still closes
         cut = float((acts.tau - tau) @ v("dtheta"))
+        M = acts.M
+        if not self.moments:  # no actuators along the links: their power is booked the same way
+            cut += float(np.sum(M * v("dphi")))
+            M = np.zeros_like(M)
         acts.P_plant -= cut
         acts.P_cdamp += cut
         v("tau")[...] = tau
-        v("M")[...] = acts.M
+        v("M")[...] = M
         v("x_des")[...] = acts.x_des[:, 0]
         v("y_des")[...] = acts.x_des[:, 1]
         v("U_c")[...] = acts.U_c
