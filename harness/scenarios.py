@@ -366,7 +366,9 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
             coupling = "jacobi" if kind == "torque" else "interface-jacobi"
         from harness.controllers import controller_spec
 
-        monitor = energy_monitor(Kc=sc.Kc) if controller_spec(sc.controller).energy else law_monitor()
+        # the energy monitor reads the law's ledger with a damper that only dissipates; the energy-based
+        # law through the joints alone books the moments it does not apply there, with either sign
+        monitor = energy_monitor(Kc=sc.Kc) if controller_spec(sc.controller).interface else law_monitor()
         extra.update({"controller": sc.controller, "step": step, "coupling": coupling, "ssp": str(paths["ssp"]),
                       "tag": topology_tag(2, sc.n_segments, sc.discretization)})
         try:
