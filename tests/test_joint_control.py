@@ -279,3 +279,25 @@ def test_bad_parameters_are_refused_by_name(kw, name):
     with pytest.raises(ParameterError) as exc:
         JointPD(p, Trajectory(HOLD, p.L), **args)
     assert exc.value.name == name
+
+
+def test_energy_law_needs_its_moments_along_the_links():
+    """Linearized at a pose, the energy-based law is stable with its lumped moments on every spring,
+    and unstable through the joint torques alone (the tips fed back at the joints: non-collocated)."""
+    from fmu_src.controller import EnergyController
+    from harness.verification.linear import linearize
+
+    p = ArmParameters(k_f=0.0)
+    m = ArmModel(p)
+    nq, th0 = m.n_q, np.array([0.3, -0.8])
+    A, B, _, _ = linearize(p, th0)
+    law = EnergyController(m, 5e3, 20.0, Trajectory(HOLD, p.L, theta_hold=th0), compiled=False)
+    x0 = np.concatenate([m.coordinates_from(th0, np.zeros((2, 4))), np.zeros(nq)])
+    growth = {}
+    for moments in (1.0, 0.0):
+        def u(x):
+            a = law.actions(x[:2], x[nq:nq + 2], m.spring_angles(x[:nq]), m.spring_angles(x[nq:]), 0.0)
+            return np.concatenate([a.tau, moments * a.M.ravel()])
+        Kx = np.column_stack([(u(x0 + 1e-7 * e) - u(x0 - 1e-7 * e)) / 2e-7 for e in np.eye(2 * nq)])
+        growth[moments] = np.linalg.eigvals(A[:2 * nq, :2 * nq] + B[:2 * nq] @ Kx).real.max()
+    assert growth[1.0] < 0 < growth[0.0], growth
