@@ -26,6 +26,8 @@ from fmu_src.trajectory import STRAIGHT, Trajectory
 def laws(p):
     traj = Trajectory(STRAIGHT, p.L, T_task=2.0, elbow=-1)
     return {"energy": EnergyController(ArmModel(p), 4e5, 1e3, traj),
+            # the same law in numpy, as the comparators are written: the cost of the law, not of numba
+            "energy (numpy)": EnergyController(ArmModel(p), 4e5, 1e3, traj, compiled=False),
             "pd": JointPD(p, traj, [20.0, 8.0], [6.0, 2.0]),
             "pd-zvd": JointPD(p, traj, [20.0, 8.0], [6.0, 2.0], shaping=2),
             "computed-torque": ComputedTorque(p, traj, 25.0, 10.0),
@@ -67,7 +69,7 @@ def main(argv=None):
         times = time_laws(built, states, a.calls, a.repeat)
         for name, t in times.items():
             print(f"{f'2x{N}':>6} {name:>16} {t * 1e6:10.1f} {t / times['energy']:9.2f}")
-        print(f"{'':>6} (setting the five laws up took {setup:.2f} s: the composite law's LQR and the "
+        print(f"{'':>6} (setting the laws up took {setup:.2f} s: the composite law's LQR and the "
               "shaper's eigenproblem)")
 
 
