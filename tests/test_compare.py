@@ -80,7 +80,8 @@ def test_interface_coupling_is_refused_for_a_law_without_virtual_springs(tmp_pat
 def test_compare_end_to_end_small(tmp_path):
     """Two controllers, two mismatch points, a budget of two runs each, 2x2 bars, a 0.3 s move: about
     10 runs of 1.3 s simulated at 1e-3 s on two local workers (about a minute on a loaded 2-core
-    machine: the cluster's start and each worker's FMU builds are most of it)."""
+    machine: the cluster's start and each worker's FMU builds are most of it), then one rerun from its
+    gains.json."""
     out = tmp_path / "cmp"
     code = main(["compare", "rest", "--out", str(out), "--controllers", "energy,computed-torque",
                  "--mismatch", "m_payload=0.5:2:2", "--segments", "2", "--budget", "2", "--step", "1e-3",
@@ -102,6 +103,13 @@ def test_compare_end_to_end_small(tmp_path):
     md = (out / "comparison.md").read_text()
     assert "Nominal plant, 2x2" in md and "Mismatched plants" in md
     assert (out / "nominal_2x2.png").is_file() and (out / "robustness_rms_tip_error_m_2x2.png").is_file()
+    # rerun without tuning, from gains.json: the same co-simulation, the same numbers
+    again = tmp_path / "again"
+    assert main(["compare", "rest", "--out", str(again), "--controllers", "energy", "--segments", "2",
+                 "--step", "1e-3", "--T-task", "0.3", "--gains", str(out / "gains.json"), "--no-figures"]) == 0
+    assert not (again / "tuning.csv").exists()
+    rerun = list(csv.DictReader(open(again / "comparison.csv")))
+    assert rerun == [rows[0]]
     # the payload changes the plant, not the controllers' model: the runs differ
     ct = {r["case"]: r for r in rows if r["controller"] == "computed-torque" and r["status"] == "ok"}
     if len(ct) == 3:
