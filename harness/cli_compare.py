@@ -21,7 +21,8 @@ def _cmd_compare(args) -> int:
                           gains=args.gains, T_task=args.T_task, figures=not args.no_figures,
                           discretization=args.discretization)
     except KeyboardInterrupt:
-        print(f"flexarm: interrupted; nothing of the comparison was written to {out}", file=sys.stderr)
+        print(f"flexarm: interrupted; the comparison in {out} is not finished (gains.json, if written, holds "
+              "the tuning)", file=sys.stderr)
         return 130
     bad = [r for r in res["rows"] if r["status"] != "ok"]
     print(f"compare {args.scenario}: {len(res['rows'])} rows ({len(bad)} not ok) from {res['runs']} runs in "

@@ -210,7 +210,7 @@ def run_settings(controller: str, gains: dict, segments: int, step: float, T_tas
     return st
 
 
-def _evaluate(client, scenario, jobs, timeout, keep_figures):
+def _evaluate(client, scenario, jobs, timeout):
     """Run ``jobs`` ``[(tag, settings)]`` on the cluster; ``{tag: (row, files)}`` as they finish."""
     from dask.distributed import as_completed
 
@@ -288,7 +288,7 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
                     continue
                 for k, g in enumerate(candidates(c, budget, seed)):
                     jobs.append(((c, n, k, json.dumps(g)), run_settings(c, g, n, step, T, stop, tau_max, {}, {}, discretization)))
-        done = _evaluate(client, scenario, jobs, timeout, False)
+        done = _evaluate(client, scenario, jobs, timeout)
         best = {}
         for (c, n, k, gj), res in sorted(done.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2])):
             m, _ = _row_metrics(res, T, c)
@@ -297,10 +297,14 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
                                 "cost_m": J})
             if (c, n) not in best or J < best[(c, n)][0]:
                 best[(c, n)] = (J, json.loads(gj))
+        untuned = []
         for (c, n), (J, g) in best.items():
             tuned[f"{c}/{n}"] = g
+            if not math.isfinite(J):  # every candidate failed: the law runs with its defaults, and says so
+                untuned.append(f"{c}/{n}")
         (out / "gains.json").write_text(json.dumps({"scenario": scenario, "budget": budget, "seed": seed,
-                                                    "step": step, "tau_max": tau_max, "gains": tuned}, indent=2))
+                                                    "step": step, "tau_max": tau_max, "gains": tuned,
+                                                    "no_stable_candidate": untuned}, indent=2))
         # 2. the tuned laws on every case
         jobs = []
         for n in segments:
@@ -308,7 +312,7 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
                 for case, factors in cases:
                     jobs.append(((c, n, case), run_settings(c, tuned[f"{c}/{n}"], n, step, T, stop, tau_max, factors, {},
                                                        discretization)))
-        done = _evaluate(client, scenario, jobs, timeout, figures)
+        done = _evaluate(client, scenario, jobs, timeout)
         for (c, n, case), res in done.items():
             m, data = _row_metrics(res, T, c)
             rows.append({"controller": c, "case": case, "segments": n, "scenario": scenario, **m})
@@ -337,6 +341,7 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
         from harness.compare_figures import comparison_figures
         paths = comparison_figures(rows, traces, grid, out)
     summary = {"scenario": scenario, "controllers": controllers, "segments": segments, "discretization": discretization,
+               "no_stable_candidate": untuned,
                "cases": [c for c, _ in cases],
                "budget": budget, "seed": seed, "step": step, "tau_max": tau_max, "T_task": T, "stop_time": stop,
                "runs": len(rows) + len(tuning_rows), "wall_s": wall, "gains": tuned, "figures": [str(p) for p in paths]}
@@ -381,7 +386,8 @@ def report(summary: dict, rows: list) -> str:
              f"tuning budget {summary['budget']} runs per law (seed {summary['seed']}); {summary['runs']} runs in "
              f"{summary['wall_s']:.0f} s.", "", "## Tuned gains", ""]
     for key, g in summary["gains"].items():
-        lines.append(f"- `{key}`: " + ", ".join(f"{k} = {_fmt(v)}" for k, v in g.items()))
+        note = " (no candidate ran stably: the law's defaults)" if key in summary["no_stable_candidate"] else ""
+        lines.append(f"- `{key}`: " + ", ".join(f"{k} = {_fmt(v)}" for k, v in g.items()) + note)
     metrics_cols = ("rms_tip_error_m", "max_tip_error_m", "residual_vibration_m", "settling_time_s",
                     "peak_torque_Nm", "control_effort_N2m2s", "actuator_work_J", "passive")
     for n in summary["segments"]:

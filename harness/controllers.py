@@ -74,9 +74,6 @@ for _name, (_model, _module, _gains) in _BASE.items():
                                                                _name, (("shaping", _kind),), "_" + _suffix.upper())
 CONTROLLERS["energy-joints"] = ControllerSpec("energy-joints", "EnergyController", "energy_controller", 0,
                                               ("Kc", "Cc"), "energy-joints", (("moments", 0),), "_joints")
-#: The FMU models, each built once per topology.
-MODELS = {spec.model: spec.module for spec in CONTROLLERS.values()}
-
 
 def controller_spec(name: str) -> ControllerSpec:
     """The :class:`ControllerSpec` of a command-line name, or ParameterError naming ``controller``."""
