@@ -294,7 +294,7 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
             m, _ = _row_metrics(res, T, c)
             J = cost(m)
             tuning_rows.append({"controller": c, "segments": n, "candidate": k, **json.loads(gj), "status": m["status"],
-                                "cost_m": J})
+                                "cost_m": J, "message": m.get("message", "")})
             if (c, n) not in best or J < best[(c, n)][0]:
                 best[(c, n)] = (J, json.loads(gj))
         untuned = []
@@ -333,7 +333,7 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
     if tuning_rows:
         keys = ["controller", "segments", "candidate"] + sorted({k for r in tuning_rows for k in r} -
                                                                 {"controller", "segments", "candidate", "status",
-                                                                 "cost_m"}) + ["status", "cost_m"]
+                                                                 "cost_m", "message"}) + ["status", "cost_m", "message"]
         _write_csv(out / "tuning.csv", keys, tuning_rows)
     wall = time.perf_counter() - t0
     paths = []
