@@ -24,7 +24,7 @@ from pathlib import Path
 # Only the standard library and harness.choices here: `flexarm --help` must not wait for the
 # model library (numba, scipy), the FMI engine or Dask; each command imports what it uses.
 from harness.choices import (COUPLINGS, DEFAULT_OUTPUT_INTERVAL, DEFAULT_STEP, DISCRETIZATIONS, MAX_SWEEP_RUNS,
-                             METHODS, SCENARIOS, SCHEMES)
+                             CONTROLLERS, METHODS, SCENARIOS, SCHEMES)
 from harness.engine.signals import Terminated, terminate_as_exception
 from harness.files import describe_write_failure, output_folder, write_failure
 
@@ -49,6 +49,12 @@ def _cmd_build(args) -> int:
         raise UsageError("--container: the closed-loop FMU is built from the FMI 2.0 FMUs (leave out --fmi-version 3)")
     step = _number(args.container_step, "--container-step") if args.container else None
     out = _output_folder(args.out)
+    if args.controller != "energy":  # a law without virtual springs: the torque system only
+        paths = build_system(args.links, args.segments, args.discretization, out, fmi_version=args.fmi_version,
+                             controller=args.controller)
+        for p in paths.values():
+            print(p)
+        return 0
     paths = build_system(args.links, args.segments, args.discretization, out, fmi_version=args.fmi_version)
     # The interface system reuses the same two FMUs, connected by their interface variables.
     paths["ssp_interface"] = build_system(args.links, args.segments, args.discretization, out,
@@ -118,7 +124,8 @@ def _cmd_simulate(args) -> int:
     from harness.scenarios import check_settings, run_scenario
 
     overrides = _parse_set(args.set)
-    for name in ("Kc", "Cc", "T_task", "stop_time", "elbow", "discretization", "integrator", "tolerance"):
+    for name in ("Kc", "Cc", "T_task", "stop_time", "elbow", "discretization", "integrator", "tolerance",
+                 "controller"):
         value = getattr(args, name)
         if value is not None:
             overrides[name] = value
@@ -241,6 +248,9 @@ def make_parser() -> argparse.ArgumentParser:
     b.add_argument("--container-step", default="1e-3", metavar="H",
                    help="--container: its internal communication step in s (default: 1e-3; a host's step must be "
                         "a whole multiple; the torque schemes need a few microseconds, docs/coupling.md)")
+    b.add_argument("--controller", choices=CONTROLLERS, default="energy",
+                   help="the controller FMU (default: energy, the paper's law; the others build their torque "
+                        "system only, see docs/controllers.md)")
     b.set_defaults(func=_cmd_build)
 
     s = sub.add_parser("simulate", help="run one of the paper's closed-loop scenarios and write results and figures",
@@ -250,7 +260,8 @@ def make_parser() -> argparse.ArgumentParser:
                                    "can be changed with --set NAME=VALUE (e.g. --set EI=10 or "
                                    "--set m_payload=0.2; per-link values as --set EI=6,8).")
     s.add_argument("scenario", choices=sorted(SCENARIOS), help="straight: a straight line (eq. 18); loop: a closed "
-                                                               "loop (eq. 19)")
+                                                               "loop (eq. 19); rest: the straight line in 1 s, "
+                                                               "then at rest (a rest-to-rest move)")
     s.add_argument("--segments", type=int, default=4, metavar="N",
                    help="rigid bars per link (default: 4, the paper's)")
     s.add_argument("--discretization", choices=DISCRETIZATIONS, default=None,
@@ -283,6 +294,9 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--tolerance", type=float, default=None,
                    help="the plant FMU's relative integration tolerance, in (0, 1) (default: 1e-8; absolute = "
                         "tolerance / 100)")
+    s.add_argument("--controller", choices=CONTROLLERS, default=None,
+                   help="the control law (default: energy; pd, computed-torque, composite and their shaped "
+                        "variants need --coupling gauss-seidel or jacobi; docs/controllers.md)")
     s.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="a plant parameter in SI units, e.g. EI=10 (N m^2) or m_payload=0.2 (kg); per link "
                         "EI=6,8 (repeatable; default: the paper's Section 4 values)")
@@ -329,6 +343,10 @@ def make_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", required=True, metavar="DIR", help="output folder (results.csv, summary.json)")
     c.add_argument("--quiet", action="store_true", help="no progress display (default: progress on stderr)")
     c.set_defaults(func=_cmd_cosim)
+
+    from harness.cli_compare import add_compare_parser
+
+    add_compare_parser(sub)
 
     v = sub.add_parser("verify", help="run the verification checks and write the report",
                        description="Run every verification check (references, energy ledgers, passivity, "

@@ -38,6 +38,14 @@ def _subparsers(parser):
     return action.choices
 
 
+def test_the_controller_and_compare_choices_are_those_of_the_modules_that_own_them():
+    from harness import choices, compare, controllers
+
+    assert choices.CONTROLLERS == tuple(controllers.CONTROLLERS)
+    assert choices.COMPARE_CONTROLLERS == compare.DEFAULT_CONTROLLERS
+    assert (choices.COMPARE_BUDGET, choices.COMPARE_STEP) == (compare.DEFAULT_BUDGET, compare.DEFAULT_STEP)
+
+
 def test_the_top_help_says_what_the_tool_does_without_markup(capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
