@@ -1,6 +1,6 @@
 """Cost as the segments grow: the plant FMU alone, the closed loop, and MuJoCo on the same chain.
 
-    python benchmarks/bench_scale.py [--part plant mujoco closed-loop] [--segments 4 16 64 256]
+    python benchmarks/bench_scale.py [--part plant release mujoco closed-loop] [--segments 4 16 64 256]
                                      [--json FILE]
 
 * ``plant``: the plant FMU alone through fmpy with the FMU's defaults (integrator ``auto``,
@@ -8,6 +8,16 @@
   from the linear cantilever's bend (tip rotation 5e-3 rad, hubs at rest), communication step
   1e-3 s, 1 s simulated; wall time per simulated second of the stepping (load and
   initialization excluded) and the growth exponent fitted over N >= 16.
+* ``release``: the motions that make an arm highly flexible. The plant FMU with its defaults,
+  2 links, second-order, link 1 released from a uniform bend of 0.02 rad per spring (0.32 rad
+  at the tip of 16 bars, 1.28 at 64) and of 0.005 rad, link 2 straight, so that the hubs slide;
+  friction on and off; communication step 1e-3 s, the first 0.2 s. For each case: the FMU's
+  wall time per simulated second of the stepping; the work of the same integration in the plant
+  library (right-hand sides, steps, rejected steps, Newton iterations and failures, Jacobians
+  and factorizations per simulated second: ``PlantSimulator.stats``); and its accuracy, the
+  largest distance of the last tip from the same FMU run at tolerance ``--release-ref-tolerance``
+  (1e-10) relative to the tip's swing (target 1e-3). That reference run must complete (no
+  fmi2Discard); its wall time is reported too.
 * ``mujoco``: the same chain in MuJoCo and in the plant library (paper discretization, the
   exact mapping of ``harness.verification.mujoco_chain``; friction off, Rayleigh damping on; a bend of
   1e-4 rad per spring at most, where MuJoCo's linear springs and the model's ``b sin(phi)``
@@ -76,6 +86,87 @@ def plant_fmu(segments, stop_time: float = 1.0, build_dir=None) -> list:
                 E = f.get(["E_kin", "E_el"])
             rows.append({"N": N, "s_per_s": wall / stop_time, "E_kin_J": float(E[0]), "E_el_J": float(E[1])})
             print(f"plant FMU 2x{N:<4d} second-order, defaults: {wall / stop_time:8.3f} s per simulated s", flush=True)
+    return rows
+
+
+# ------------------------------------------------------------------ large bends, sliding hubs
+RELEASE_CASES = ((0.02, True), (0.02, False), (0.005, True))  # (rad per spring of link 1, friction)
+
+
+def release_start(N: int, bend: float, friction: bool) -> dict:
+    """FMU start values: link 1 bent ``bend`` rad at every spring, link 2 straight; ``k_f`` 0
+    switches the friction off."""
+    start = {f"phi0[1,{j + 1}]": float(bend) for j in range(N)}
+    if not friction:
+        start.update({"k_f[1]": 0.0, "k_f[2]": 0.0})
+    return start
+
+
+def _fmu_release(fmu, start: dict, stop_time: float, tolerance=None):
+    """Step the plant FMU; returns (wall s of the stepping, last tips (k, 2), error message or None)."""
+    from harness.engine.fmu_instance import FMUError, FMUInstance
+
+    start = dict(start)
+    if tolerance is not None:
+        start["tolerance"] = float(tolerance)
+    tips = []
+    with FMUInstance(fmu, "release") as f:
+        f.initialize(start)
+        names = ["x_tip[2]", "y_tip[2]"]
+        tips.append(f.get(names))
+        steps = int(round(stop_time / COMM))
+        t0 = time.perf_counter()
+        try:
+            for _ in range(steps):
+                f.do_step(COMM)
+                tips.append(f.get(names))
+        except FMUError as exc:
+            return time.perf_counter() - t0, np.array(tips), str(exc)
+        return time.perf_counter() - t0, np.array(tips), None
+
+
+def _library_release(N: int, bend: float, friction: bool, stop_time: float) -> tuple:
+    """The same integration in the plant library with the FMU's defaults: (method, counts per s)."""
+    from fmu_src import compiled
+
+    kw = {} if friction else {"k_f": [0.0, 0.0]}
+    params = ArmParameters(n_links=2, n_segments=N, discretization="second-order", **kw)
+    sim = PlantSimulator(params, rtol=1e-8, atol=1e-10, method="auto")
+    phi0 = np.zeros((2, N))
+    phi0[0] = bend
+    sim.reset(phi0=phi0)
+    u = PlantInputs.zeros(2, N)
+    for _ in range(int(round(stop_time / COMM))):
+        sim.advance(COMM, u)
+    return sim.method, {k: float(v) / stop_time for k, v in zip(compiled.STATS, sim.stats)}
+
+
+def release(segments, stop_time: float = 0.2, ref_tolerance: float = 1e-10, build_dir=None) -> list:
+    from harness.build import build_plant
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="flexarm_release_") as tmp:
+        for N in segments:
+            fmu = build_plant(2, N, "second-order", build_dir or tmp)
+            _fmu_release(fmu, release_start(N, 0.0, True), 2 * COMM)  # loads the compiled kernels
+            for bend, friction in RELEASE_CASES:
+                start = release_start(N, bend, friction)
+                wall, tips, failed = _fmu_release(fmu, start, stop_time)
+                method, counts = _library_release(N, bend, friction, stop_time)
+                ref_wall, ref, ref_failed = _fmu_release(fmu, start, stop_time, ref_tolerance)
+                err = _error(tips, ref) if failed is None and ref_failed is None else float("nan")
+                row = {"N": N, "bend_rad_per_spring": bend, "friction": friction, "s_per_s": wall / stop_time,
+                       "failed": failed, "method": method, "counts_per_s": counts, "tip_error_rel_swing": err,
+                       "ref_tolerance": ref_tolerance, "ref_s_per_s": ref_wall / stop_time, "ref_failed": ref_failed}
+                rows.append(row)
+                c = counts
+                print(f"release 2x{N:<4d} {bend:g} rad/spring, friction {'on ' if friction else 'off'}: "
+                      f"{row['s_per_s']:7.3f} s per simulated s ({method}; per simulated s: {c['rhs']:.0f} rhs, "
+                      f"{c['steps']:.0f} steps, {c['rejected']:.0f} rejected, {c.get('newton_iterations', float('nan')):.0f} Newton "
+                      f"iterations, {c.get('newton_failures', float('nan')):.0f} failed, {c['factorizations']:.0f} factorizations); "
+                      f"tip {err:.1e} of its swing from tolerance {ref_tolerance:g} "
+                      f"({row['ref_s_per_s']:.3f} s per simulated s{', FAILED: ' + ref_failed if ref_failed else ''})"
+                      f"{'; FAILED: ' + failed if failed else ''}", flush=True)
     return rows
 
 
@@ -226,12 +317,15 @@ def closed_loop(segments, stop_time: float = 2.0, ref_tolerance: float = 1e-9) -
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", nargs="*", default=["plant", "mujoco", "closed-loop"],
-                    choices=["plant", "mujoco", "closed-loop"])
+    ap.add_argument("--part", nargs="*", default=["plant", "release", "mujoco", "closed-loop"],
+                    choices=["plant", "release", "mujoco", "closed-loop"])
     ap.add_argument("--segments", nargs="*", type=int, default=None)
     ap.add_argument("--json", default=None, help="write the rows here")
     ap.add_argument("--ref-tolerance", type=float, default=1e-9,
                     help="plant tolerance of the closed loop's 1e-3 s reference run (default 1e-9)")
+    ap.add_argument("--release-ref-tolerance", type=float, default=1e-10,
+                    help="FMU tolerance of the release cases' reference run (default 1e-10)")
+    ap.add_argument("--release-time", type=float, default=0.2, help="simulated s of each release case (0.2)")
     args = ap.parse_args()
     out = {}
     if "plant" in args.part:
@@ -242,6 +336,9 @@ def main():
             k = fit_exponent([r["N"] for r in big], [r["s_per_s"] for r in big])
             out["plant_exponent"] = k
             print(f"plant FMU: growth exponent over N = {big[0]['N']}..{big[-1]['N']}: {k:.2f}")
+    if "release" in args.part:
+        out["release"] = release(args.segments or [16, 64, 256], stop_time=args.release_time,
+                                 ref_tolerance=args.release_ref_tolerance)
     if "mujoco" in args.part:
         out["mujoco"] = mujoco_comparison(args.segments or [4, 16, 32, 64])
     if "closed-loop" in args.part:

@@ -183,8 +183,11 @@ def input_data(inputs, n_links):
             voff)
 
 
-#: Entries of the ``stats`` counters (int64, length 5) the integrators accumulate into.
-STATS = ("rhs", "steps", "rejected", "jacobians", "factorizations")
+#: Entries of the ``stats`` counters (int64) the integrators accumulate into: right-hand sides,
+#: accepted and rejected steps, Jacobians, factorizations of the Newton matrix, Newton
+#: iterations (of the implicit methods) and Newton solves that did not converge.
+STATS = ("rhs", "steps", "rejected", "jacobians", "factorizations", "newton_iterations", "newton_failures")
+_N_STATS = len(STATS)
 
 
 @njit(cache=True, error_model="numpy")
@@ -406,7 +409,7 @@ def _articulated_solve(md, Om, Q, ext, gravity, Ia, dvec, U, D, pA, cvec, out):
 def rhs(t, y, out, md, u):
     """``out = dy/dt`` at ``(t, y)`` with held inputs ``u``; False if the chain's inertia is not
     positive definite. Same equations as ``PlantSimulator.rhs``."""
-    return _rhs(t, y, out, md, u, workspace(md, np.zeros(5, np.int64)))
+    return _rhs(t, y, out, md, u, workspace(md, np.zeros(_N_STATS, np.int64)))
 
 
 @njit(cache=True, error_model="numpy")
@@ -1138,6 +1141,9 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, stats, max_steps):
             if lu_h == hs:
                 converged, n_iter, rate = _collocation(t, y, hs, Z, scale, newton_tol, jd, Fr, Fc, md, u, ws,
                                                        F, W, ytmp, fr, fc)
+                stats[5] += n_iter
+                if not converged:
+                    stats[6] += 1
             if not converged:
                 dt = 0.5 * hs
                 n_fail += 1
@@ -1328,7 +1334,12 @@ def bdf5_advance(t, h, y0, carry, rtol, atol, md, u, stats, max_steps):
             h1 = max(1e-6, h0 * 1e-3)
         else:
             h1 = (0.01 / max(d1, d2)) ** 0.5
-        h_next = min(100 * h0, h1)
+        # Hairer's estimate is made for explicit methods: on a finely divided chain released from
+        # a large bend its second derivative is that of the stiffest modes (|lambda|^2 f), which
+        # an L-stable order-1 step does not need to follow, and the estimate fell below the
+        # smallest step (1e-18 s at 2 x 256 bars released from 0.02 rad per spring). The error
+        # test, not this guess, then sets the step: it starts no shorter than 1e-6 of the interval.
+        h_next = max(min(100 * h0, h1), 1e-6 * h)
         order = 1
         n_equal = 0
         h_D = h_next
@@ -1350,6 +1361,7 @@ def bdf5_advance(t, h, y0, carry, rtol, atol, md, u, stats, max_steps):
     eps_t = 1e-12 * max(1.0, abs(t_end))
     lu_c = -1.0  # the c = h / alpha[order] the factors were made for (< 0: none)
     lu_step = 0
+    crate = -1.0  # the last contraction rate of Newton with these factors (< 0: none measured)
     n_taken = 0
     while t < t_end - eps_t:
         # land on t_end in equal steps no longer than h_next
@@ -1420,6 +1432,8 @@ def bdf5_advance(t, h, y0, carry, rtol, atol, md, u, stats, max_steps):
                     if not math.isfinite(dy):
                         break
                     rate = dy / dy_old if dy_old > 0.0 else -1.0
+                    if rate >= 0.0:
+                        crate = rate
                     tiny = dy <= 1e-3 * newton_tol  # converged whatever the rate (see _collocation)
                     if not tiny and rate >= 0.0 and (
                             rate >= 1.0 or rate ** (_BDF_NEWTON_MAXITER - k) / (1.0 - rate) * dy > newton_tol):
@@ -1427,10 +1441,19 @@ def bdf5_advance(t, h, y0, carry, rtol, atol, md, u, stats, max_steps):
                     for j in range(ny):
                         y_new[j] += b[j]
                         d[j] += b[j]
-                    if tiny or (rate >= 0.0 and rate / (1.0 - rate) * dy < newton_tol):
+                    # the first correction is judged by the contraction Newton showed on the steps
+                    # before (CVODE's rule): from a close predictor, one right-hand side per step
+                    # instead of two; a rate that was not below 1 says nothing, and a second
+                    # iteration decides
+                    first = (k == 0 and 0.0 <= crate < 1.0
+                             and crate / (1.0 - crate) * dy < newton_tol)
+                    if tiny or first or (rate >= 0.0 and rate / (1.0 - rate) * dy < newton_tol):
                         converged = True
                         break
                     dy_old = dy
+                stats[5] += n_iter
+                if not converged:
+                    stats[6] += 1
                 if converged or fresh:
                     break
             if not converged:

@@ -176,3 +176,51 @@ def test_the_plants_first_step_leaves_the_hosts_environment_alone():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]", out.stdout
+
+
+def _released(N, method, rtol, friction=True):
+    """A 2 x N second-order arm whose link 1 is released from 0.02 rad at every spring."""
+    kw = {} if friction else {"k_f": [0.0, 0.0]}
+    p = ArmParameters(n_links=2, n_segments=N, discretization="second-order", **kw)
+    sim = PlantSimulator(p, rtol=rtol, atol=rtol * 1e-2, method=method, max_steps=200_000)
+    phi0 = np.zeros((2, N))
+    phi0[0] = 0.02
+    sim.reset(phi0=phi0)
+    return sim
+
+
+@needs_numba
+def test_bdf5_starts_on_a_finely_divided_chain_released_from_a_large_bend():
+    """At 2 x 256 bars released from 0.02 rad per spring (5 rad along the link), the initial step
+    guess made for explicit methods follows the stiffest modes' second derivative and fell below
+    the smallest step: BDF5 refused the first step. It must start, and agree with DOPRI5 at 1e-10
+    (explicit, its steps about 3e-8 s on this chain) over the first 2e-5 s. A few seconds."""
+    h = 2e-5
+    sims = {m: _released(256, m, 1e-8 if m == "BDF5" else 1e-10) for m in ("BDF5", "DOPRI5")}
+    y0 = sims["DOPRI5"].y.copy()
+    for sim in sims.values():
+        sim.advance(h)
+    a, b = sims["BDF5"], sims["DOPRI5"]
+    assert a.stats[compiled.STATS.index("steps")] > 0
+    assert np.abs(b.y - y0)[b.n_q:2 * b.n_q].max() > 1.0  # it has moved: the comparison says something
+    np.testing.assert_allclose(a.y[:2 * a.n_q], b.y[:2 * b.n_q], rtol=0, atol=1e-6 * np.abs(b.y[:2 * b.n_q]).max())
+
+
+@needs_numba
+def test_bdf5_takes_one_newton_iteration_per_step_where_the_last_steps_contracted_fast():
+    """On a large-bend release with the hubs sliding (2 x 16, friction on, 20 ms), Newton's first
+    correction is judged by the rate the steps before showed: at most 1.8 right-hand sides per
+    step (2.3 when every step took at least two iterations), at the same accuracy: the last tip
+    within 1e-6 of its swing from RADAU5 at 1e-11."""
+    sim, ref = _released(16, "BDF5", 1e-8), _released(16, "RADAU5", 1e-11)
+    tip0 = sim.model.tip_positions(sim.q)[-1]
+    err, swing = 0.0, 0.0
+    for _ in range(20):
+        sim.advance(1e-3)
+        ref.advance(1e-3)
+        t_ref = ref.model.tip_positions(ref.q)[-1]
+        err = max(err, np.linalg.norm(sim.model.tip_positions(sim.q)[-1] - t_ref))
+        swing = max(swing, np.linalg.norm(t_ref - tip0))
+    st = dict(zip(compiled.STATS, sim.stats.tolist()))
+    assert st["rhs"] / st["steps"] < 1.8, st
+    assert err < 1e-6 * swing, (err, swing)
