@@ -47,7 +47,7 @@ import numpy as np
 
 from fmu_src.model import ArmModel
 from fmu_src.parameters import ArmParameters
-from fmu_src.plant import PlantInputs, PlantSimulator
+from fmu_src.plant import IntegrationError, PlantInputs, PlantSimulator
 
 COMM = 1e-3  # s
 
@@ -136,8 +136,11 @@ def _library_release(N: int, bend: float, friction: bool, stop_time: float) -> t
     phi0[0] = bend
     sim.reset(phi0=phi0)
     u = PlantInputs.zeros(2, N)
-    for _ in range(int(round(stop_time / COMM))):
-        sim.advance(COMM, u)
+    try:
+        for _ in range(int(round(stop_time / COMM))):
+            sim.advance(COMM, u)
+    except IntegrationError as exc:  # the counts up to the failure, and why
+        return f"{sim.method} (failed: {exc})", {k: float(v) / stop_time for k, v in zip(compiled.STATS, sim.stats)}
     return sim.method, {k: float(v) / stop_time for k, v in zip(compiled.STATS, sim.stats)}
 
 
