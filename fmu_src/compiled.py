@@ -1336,7 +1336,7 @@ def bdf5_advance(t, h, y0, carry, rtol, atol, md, u, stats, max_steps):
             h1 = (0.01 / max(d1, d2)) ** 0.5
         # Hairer's estimate is made for explicit methods: on a finely divided chain released from
         # a large bend its second derivative is that of the stiffest modes (|lambda|^2 f), which
-        # an L-stable order-1 step does not need to follow, and the estimate fell below the
+        # an L-stable order-1 step does not need to follow, and the estimate falls below the
         # smallest step (1e-18 s at 2 x 256 bars released from 0.02 rad per spring). The error
         # test, not this guess, then sets the step: it starts no shorter than 1e-6 of the interval.
         h_next = max(min(100 * h0, h1), 1e-6 * h)
@@ -1370,7 +1370,11 @@ def bdf5_advance(t, h, y0, carry, rtol, atol, md, u, stats, max_steps):
         hs = r / max(1, n_sub)
         accepted = False
         while not accepted:
-            if hs < 1e-14 * max(1.0, abs(t)):
+            # too short to be resolved next to t; near t = 0 the initial layer of the fastest,
+            # overdamped modes of a finely divided chain needs steps below 1e-14 s at tight
+            # tolerances (2 x 256 bars released from a large bend, tolerance 1e-10), so the floor
+            # is relative to t, with an absolute one far below
+            if hs < 1e-14 * abs(t) or hs < 1e-20:
                 return STEP_UNDERFLOW, y0.copy(), t
             if n_taken >= max_steps:
                 return WORK_LIMIT, y0.copy(), t
