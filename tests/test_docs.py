@@ -210,7 +210,9 @@ def named_options():
 
 #: Options the docs give to other programs, by the word of the paragraph that names the program.
 OTHER_PROGRAMS = {"--enable-shared": "libpython",  # CPython's configure: a shared libpython
-                  "--nthreads": "worker"}  # dask worker's
+                  "--nthreads": "worker",  # dask worker's
+                  "--start-value": "fmusim",  # the Reference-FMUs' simulator
+                  "--stepSize": "OMSimulator", "--algLoopSolver": "OMSimulator"}
 
 
 def _other_program(option: str, paragraph: str) -> bool:
@@ -280,5 +282,5 @@ def test_the_reference_names_the_files_and_keys_a_simulate_run_writes(workdir):
     named = set(re.findall(r"`([A-Za-z_]+)`", described))
     assert named - {"error", "failed_at_s"} <= set(summary), named - set(summary)  # those two: failed runs only
     settings = {"scenario", "n_links", "n_segments", "discretization", "Kc", "Cc", "T_task", "elbow", "stop_time",
-                "engine", "step", "coupling", "ssp", "tag"}
+                "engine", "step", "coupling", "ssp", "tag", "controller"}
     assert set(summary) - settings <= named, set(summary) - settings - named
