@@ -1,7 +1,7 @@
 """Fuzz both FMUs with random FMI call sequences, each in its own process, and print the counts.
 
     python benchmarks/fuzz_fmi.py [--sequences 2000] [--first-seed 0] [--ops 60] [--workers 2]
-                                  [--fmi-version 3 [--misuse]]
+                                  [--fmi-version 3 [--misuse]] [--log runs.jsonl]
 
 Half the sequences go to the plant (FlexibleArm_2x4), half to the controller
 (EnergyController_2x4); a FlexibleArm_1x3 supplies FMU states of another FMU. Outcomes: ok, crash,
@@ -14,6 +14,7 @@ freed twice, model-exchange functions): build them without a C compiler (``FLEXA
 to see what they do to a host without it.
 """
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -34,6 +35,8 @@ def main():
     ap.add_argument("--timeout", type=float, default=120.0)
     ap.add_argument("--fmi-version", type=int, choices=(2, 3), default=2)
     ap.add_argument("--misuse", action="store_true", help="FMI 3.0: also calls with freed or garbage handles")
+    ap.add_argument("--log", type=Path, help="append one JSON line per sequence (FMU, seed, outcome, calls, "
+                    "detail) to this file, as the sequences end (the counts so far survive a run that is stopped)")
     args = ap.parse_args()
     v = args.fmi_version
     fuzz = fmi3_fuzz if v == 3 else fmi_fuzz
@@ -54,8 +57,18 @@ def main():
                       flush=True)
 
         extra = {"misuse": args.misuse} if v == 3 else {}
+        log = open(args.log, "a") if args.log else None
+
+        def on_result(name, seed, r):
+            if log:
+                log.write(json.dumps({"fmi": v, "fmu": name, "seed": seed, "outcome": r["outcome"], "calls": r["calls"],
+                                      "seconds": round(r["seconds"], 2), "detail": r["detail"][:400]}) + "\n")
+                log.flush()
+
         r = fuzz.campaign(targets, seeds, workers=args.workers, n_ops=args.ops, timeout=args.timeout,
-                          progress=progress, **extra)
+                          progress=progress, on_result=on_result, **extra)
+        if log:
+            log.close()
     print(file=sys.stderr)
     print(f"FMI {v}.0{' with misuse' if args.misuse else ''}: seeds {seeds.start}..{seeds.stop - 1} on each FMU, "
           f"{args.ops} calls per sequence, "

@@ -19,7 +19,8 @@ or pythonfmu3. What it adds:
   raises and logs it with status fmi2Error; a step that fails returns ``False``
   (fmi2Discard) with the state left as it was before the step;
 * the FMI phases the slave can check itself: ``doStep`` only after
-  initialization and before ``terminate``, finite and positive steps, fixed
+  initialization and before ``terminate``, finite and positive steps that end at a
+  finite time after their start, fixed
   parameters only before initialization ends, FMU states checked before any of
   them is restored (another topology's, or damaged ones, are refused).
 
@@ -494,6 +495,10 @@ class ModelSlave:
         if not (math.isfinite(t) and math.isfinite(h) and h >= MIN_RELATIVE_STEP * max(1.0, abs(t))):
             self.log(f"doStep refused: currentCommunicationPoint = {t!r} s and communicationStepSize = {h!r} s "
                      f"must be finite, with the step at least {MIN_RELATIVE_STEP:g} max(1 s, |t|)", Status.error)
+            return False
+        if not (math.isfinite(t + h) and t + h > t):  # 1e308 + 1e308: the step would end at inf
+            self.log(f"doStep refused: the step's end, currentCommunicationPoint + communicationStepSize = "
+                     f"{t!r} + {h!r} s, is not a finite time after its start", Status.error)
             return False
         try:
             self.step(current_time, step_size)

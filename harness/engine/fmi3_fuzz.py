@@ -5,8 +5,10 @@ The FMI 3.0 counterpart of :mod:`harness.engine.fmi_fuzz` (whose child processes
 calls on one FMU, made by :func:`_child` with ``ctypes`` as a C host would make them. Every
 function of a co-simulation run comes in random order (after a well-formed start most of the
 time), with value references of the wrong type or none, a number of values other than the
-variables hold (``nValues``), NaN / inf / huge / tiny values, start times and steps, strings
-that are not UTF-8, a NULL instance name, FMU states of other instances and of another FMU, and
+variables hold (``nValues``), NaN / inf / huge / tiny values, start times and steps, steps that
+end at infinity or where they start, integer extremes, text that is not UTF-8 or is hostile
+(format directives, control characters, 100 kB) as instance names, instantiation tokens,
+resource paths, log categories and String values, a NULL instance name, FMU states of other instances and of another FMU, and
 damaged serialized states. What is checked is the
 host's safety: no crash, no hang, no Real that is not finite after fmi3OK, the host's
 environment unchanged; any status is acceptable.
@@ -26,11 +28,10 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from harness.engine.fmi_fuzz import (OUTCOMES, REALS, STEPS, STRINGS, Zygote, _classify, damaged_blob,  # noqa: F401
-                                     extracted, host_snapshot)
+from harness.engine.fmi_fuzz import (BAD_UTF8, MAX_STEPS, OUTCOMES, REALS, START_TIMES, STEPS, STRINGS,  # noqa: F401
+                                     Zygote, _classify, as_bytes, damaged_blob, extracted, host_snapshot, text_value)
 
-INTEGERS = [0, 1, 2, 3, -1, 10, 200, 2000, 20000, 2 ** 31 - 1, -2 ** 31]
-BAD_UTF8 = ["fffe", "524144" + "c3", "eda080"]
+INTEGERS = [0, 1, 2, 3, -1, 10, 200, 2000, 20000, 2 ** 31 - 1, -2 ** 31, 2 ** 31 - 2, -2 ** 31 + 1]
 #: Value counts relative to what the variables hold: mostly right, sometimes one off or none.
 COUNT_DELTAS = [0] * 8 + [-1, 1, 5, "zero"]
 
@@ -78,13 +79,13 @@ def sequence(seed: int, variables: list, n_ops: int = 60, misuse: bool = False) 
 
     instance = lambda: 0 if rng.random() < 0.85 else rng.choice([1, 2])  # noqa: E731 - which instance slot
     if rng.random() < 0.7:  # a well-formed start, so that stepping is reached
-        ops += [["instantiate", 0, "good"], ["enter", 0, None, rng.choice([0.0, 0.0, 0.5]), None]]
+        ops += [["instantiate", 0, "good"], ["enter", 0, None, rng.choice([0.0] * 6 + [0.5] + START_TIMES[4:9]), None]]
         s = [v for v in settable["String"] if v[4] == "integrator"]
         if s and rng.random() < 0.6:
             ops.append(["set_string", 0, [s[0][0]], [rng.choice(STRINGS[:7])], 1])
         m = [v for v in settable["Int32"] if v[4] == "max_steps"]
         if m and rng.random() < 0.6:
-            ops.append(["set_int32", 0, [m[0][0]], [rng.choice([200, 2000])], 1])
+            ops.append(["set_int32", 0, [m[0][0]], [rng.choice(MAX_STEPS)], 1])
         ops.append(["exit", 0])
     kinds = ["instantiate", "free", "enter", "exit", "terminate", "reset", "set_float64", "get_float64",
              "set_int32", "get_int32", "set_string", "get_string", "set_boolean", "get_boolean", "do_step",
@@ -98,10 +99,13 @@ def sequence(seed: int, variables: list, n_ops: int = 60, misuse: bool = False) 
         k = instance()
         op = rng.choices(kinds, weights=weights)[0]
         if op == "instantiate":
-            ops.append(["instantiate", k, rng.choice(["good"] * 6 + ["bad_token", "bad_path", "empty_path"])])
+            variant = rng.choice(["good"] * 6 + ["bad_token", "bad_path", "empty_path", "name", "token", "path"])
+            # name, token, path: that argument hostile or not UTF-8
+            text = text_value(rng, "i") if variant in ("name", "token", "path") else None
+            ops.append(["instantiate", k, variant] + ([text] if text is not None else []))
         elif op == "enter":
             ops.append(["enter", k, rng.choice([None, None, 1e-6, -1.0, float("nan")]),
-                        rng.choice([0.0, 0.0, 0.5, -5.0, 1e300, float("nan"), float("inf")]),
+                        rng.choice([0.0, 0.0, 0.5, 1e300] + START_TIMES[5:]),
                         rng.choice([None, None, 10.0, -1.0, float("nan")])])
         elif op in ("set_float64", "get_float64"):
             chosen = refs("Float64", op.startswith("set") and rng.random() < 0.9)
@@ -118,9 +122,10 @@ def sequence(seed: int, variables: list, n_ops: int = 60, misuse: bool = False) 
         elif op in ("set_string", "get_string"):
             chosen = refs("String", op.startswith("set"))
             n = count(chosen)
-            ops.append([op, k, [v[0] for v in chosen], [rng.choice(STRINGS) for _ in range(n)], n])
+            ops.append([op, k, [v[0] for v in chosen], [rng.choice(STRINGS) if rng.random() < 0.7
+                                                        else text_value(rng, "DOPRI5") for _ in range(n)], n])
         elif op == "do_step":
-            ops.append(["do_step", k, rng.choice(["now"] * 12 + ["+1", "-1", "nan", "inf"]),
+            ops.append(["do_step", k, rng.choice(["now"] * 12 + ["+1", "-1", "nan", "inf", "max"]),
                         1e-3 if rng.random() < 0.5 else rng.choice(STEPS)])
         elif op in ("get_state", "serialize", "free_state"):
             ops.append([op, k, rng.randint(0, 3)])
@@ -131,12 +136,14 @@ def sequence(seed: int, variables: list, n_ops: int = 60, misuse: bool = False) 
                         rng.choice(["valid", "valid", "truncated", "flipped", "other_fmu", "garbage", "empty"]),
                         rng.randint(0, 2 ** 31)])
         elif op == "debug_logging":
-            ops.append(["debug_logging", k, rng.choice([0, 1]), rng.choice([[], ["logAll"], ["logStatusError"]])])
+            ops.append(["debug_logging", k, rng.choice([0, 1]),
+                        rng.choice([[], ["logAll"], ["logStatusError"], [text_value(rng, "logAll")],
+                                    ["logAll", text_value(rng, "logStatusError")]])])
         elif op == "garbage_handle":
             ops.append(["garbage_handle", rng.choice([1, 8, 0xDEADBEEF, 2 ** 40])])
         elif op == "bad_utf8":
             s = [v for v in settable["String"]]
-            ops.append(["bad_utf8", k, [s[0][0]] if s else [], rng.choice(BAD_UTF8)])
+            ops.append(["bad_utf8", k, [s[0][0]] if s else [], rng.choice(BAD_UTF8).hex()])
         else:
             ops.append([op, k])
     return ops
@@ -252,9 +259,14 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
         if name == "instantiate":
             if h is not None:
                 continue
-            variant = op[2]
-            where = {"bad_path": b"/nonexistent/resources", "empty_path": b""}.get(variant, path)
-            new = instantiate(F, b"{bad}" if variant == "bad_token" else token.encode(), where, f"i{k}".encode())
+            variant, text = op[2], as_bytes(op[3]) if len(op) > 3 else None
+            where = {"bad_path": b"/nonexistent/resources", "empty_path": b"",
+                     "path": path + text if variant == "path" else None}.get(variant) or path
+            if variant == "empty_path":
+                where = b""
+            tok = b"{bad}" if variant == "bad_token" else token.encode() + text if variant == "token" \
+                else token.encode()
+            new = instantiate(F, tok, where, text if variant == "name" else f"i{k}".encode())
             count(name, 0 if new else 3)
             if new:
                 inst[k], times[k] = new, 0.0
@@ -318,7 +330,7 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
             count(name, F[fn](h, arr(c_uint32, vrs), len(vrs), vals, n))
         elif name in ("set_string", "bad_utf8"):
             vrs = op[2]
-            raw = [v.encode() for v in op[3]] if name == "set_string" else [bytes.fromhex(op[3])] * len(vrs)
+            raw = [as_bytes(v) for v in op[3]] if name == "set_string" else [bytes.fromhex(op[3])] * len(vrs)
             n = op[4] if name == "set_string" else len(vrs)
             vals = (c_char_p * max(1, n))(*(raw + [b""] * (n - len(raw)))[:max(1, n)])
             count(name, F["fmi3SetString"](h, arr(c_uint32, vrs), len(vrs), vals, n))
@@ -332,11 +344,12 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
         elif name == "do_step":
             t_host = times.get(k, 0.0)
             t = {"now": t_host, "+1": t_host + 1.0, "-1": t_host - 1.0, "nan": float("nan"),
-                 "inf": float("inf")}[op[2]]
+                 "inf": float("inf"), "max": 1.7976931348623157e308}[op[2]]
             last = c_double()
             s = count(name, F["fmi3DoStep"](h, t, op[3], True, *[byref(f) for f in flags[:3]], byref(last)))
             if s == 0:
                 times[k] = t + op[3]
+                check_finite("fmi3DoStep's lastSuccessfulTime", [last.value], s)
                 vals = arr(c_double, [], n_outputs)
                 s2 = count("get_outputs", F["fmi3GetFloat64"](h, arr(c_uint32, outputs), len(outputs), vals,
                                                               n_outputs))
@@ -394,7 +407,7 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
                     F["fmi3FreeFMUState"](h, byref(old))
                 states[(k, op[2])] = st
         elif name == "debug_logging":
-            cats = (c_char_p * max(1, len(op[3])))(*[c.encode() for c in op[3]])
+            cats = (c_char_p * max(1, len(op[3])))(*[as_bytes(c) for c in op[3]])
             count(name, F["fmi3SetDebugLogging"](h, bool(op[2]), len(op[3]), cats))
     for k, h in list(inst.items()):
         F["fmi3Terminate"](h)
@@ -416,10 +429,11 @@ class Zygote3(Zygote):
 
 
 def campaign(fmus: dict, seeds, workers: int = 2, n_ops: int = 60, timeout: float = 120.0, misuse: bool = False,
-             progress=None) -> dict:
+             progress=None, on_result=None) -> dict:
     """Fuzz each FMU of ``fmus`` (``{name: (extracted folder, another FMU's extracted folder)}``)
     with every seed, as :func:`harness.engine.fmi_fuzz.campaign`. Returns ``{"counts": {fmu: {outcome: n}},
-    "failures": [...], "calls": n, "seconds": wall time}``."""
+    "failures": [...], "calls": n, "seconds": wall time}``; ``on_result(fmu, seed, outcome)`` is called
+    after each sequence."""
     import threading
 
     jobs = [(name, seed, d, other, sequence(seed, _variables(Path(d)), n_ops, misuse))
@@ -442,6 +456,8 @@ def campaign(fmus: dict, seeds, workers: int = 2, n_ops: int = 60, timeout: floa
             calls += r["calls"] or 0
             if r["outcome"] != "ok":
                 failures.append({"fmu": name, "seed": seed, "ops": ops, **r})
+            if on_result:
+                on_result(name, seed, r)
             if progress:
                 progress(k + 1, len(jobs))
     for z in zygotes:

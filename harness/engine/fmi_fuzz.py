@@ -3,8 +3,10 @@
 :func:`sequence` draws, from a seed, a sequence of raw FMI calls on one FMU: every fmi2
 function in random order (with a well-formed start most of the time, so that stepping is
 reached), invalid value references and types, NULL arrays, NaN / inf / huge / tiny values and
-steps, strings that are not UTF-8, FMU states of other instances and of another FMU, freed and
-garbage handles, damaged serialized states. :func:`run_sequence` runs one in a child process
+steps, steps that end at infinity or where they start, integer extremes, text that is not UTF-8
+or is hostile (format directives, control characters, 100 kB) as instance names, GUIDs, resource
+locations, log categories and String values, FMU states of other instances and of another FMU,
+freed and garbage handles, damaged serialized states. :func:`run_sequence` runs one in a child process
 (``python -m harness.engine.fmi_fuzz``, raw ``ctypes`` calls on the FMU's binary, as a C host would
 make them) with a timeout, and classifies the outcome:
 
@@ -13,7 +15,8 @@ make them) with a timeout, and classifies the outcome:
   the children are forks of a process that has imported numpy, scipy and numba
   already (:class:`Zygote`), each a process of its own;
 * ``hang``: it did not finish within the timeout;
-* ``nan``: a call returned fmi2OK (or fmi2Warning) with a non-finite Real value;
+* ``nan``: a call returned fmi2OK (or fmi2Warning) with a non-finite Real value (an output, or
+  the last successful time after a step);
 * ``poisoned``: the FMU changed the host's environment variables or signal handlers.
 
 :func:`campaign` runs many seeds in parallel and counts the outcomes. What is checked is the
@@ -36,11 +39,36 @@ OUTCOMES = ("ok", "crash", "hang", "nan", "poisoned")
 REALS = [0.0, 1e-3, 0.05, -0.3, 1.0, 5.0, 1e3, 4e5, 1e308, -1e308, 1e-308, 5e-324,
          float("nan"), float("inf"), float("-inf")]
 STEPS = [1e-3, 1e-3, 1e-3, 1e-4, 5e-5, 1e-2, 0.1, 1.0, 1e6, 1e-300, 1e-13, 0.0, -1e-3,
-         float("nan"), float("inf")]
-INTEGERS = [0, 1, 2, 3, -1, 10, 1000, 2 ** 31 - 1, -2 ** 31]
-STRINGS = ["DOPRI5", "RADAU5", "LSODA", "Radau", "BDF", "DOP853", "RK45", "Euler", "", "x" * 70000]
-BAD_UTF8 = [b"\xff\xfe", b"RADAU\xc3", b"\xed\xa0\x80"]
+         float("nan"), float("inf"), 1e308, 1.7976931348623157e308, 5e-324]
+#: Start times: mostly 0, sometimes where a step of any size ends at infinity or where it began.
+START_TIMES = [0.0, 0.0, 0.0, 0.0, 1.0, -5.0, 1e20, 1e308, -1.7976931348623157e308, float("nan"), float("inf")]
+INTEGERS = [0, 1, 2, 3, -1, 10, 1000, 2 ** 31 - 1, -2 ** 31, 2 ** 31 - 2, -2 ** 31 + 1]
+#: Values of max_steps in a well-formed start: mostly what a host would set, sometimes the extremes.
+MAX_STEPS = [200, 2000, 20000, 200, 2000, 20000, 2 ** 31 - 1, 0, -1, -2 ** 31]
+#: Hostile text that is UTF-8: format directives (a host's logger that formats them reads
+#: arguments that are not there), control characters, a long text.
+HOSTILE = ["%s%s%s%n%n", "%99999999d", "line\nbreak\r\x1b[2J", "\u202e\ufeff\U0001f600", "x" * 100_000]
+STRINGS = ["DOPRI5", "RADAU5", "LSODA", "Radau", "BDF", "DOP853", "RK45", "Euler", "", "x" * 70000] + HOSTILE[:4]
+#: Not UTF-8: Latin-1, bytes that never start a character, a truncated sequence, a surrogate, an
+#: overlong form, above U+10FFFF, a lone continuation byte.
+BAD_UTF8 = [b"F\xf6rderband", b"\xff\xfe", b"RADAU\xc3", b"\xed\xa0\x80", b"\xc0\xaf", b"\xf4\x90\x80\x80",
+            b"\x80abc"]
 
+
+def text_value(rng, good) -> str:
+    """A text argument as the ops carry it: ``good`` (mostly), hostile UTF-8, or bytes that are
+    not UTF-8 (written ``<hex>:hex``; :func:`as_bytes` makes the bytes)."""
+    r = rng.random()
+    if r < 0.7:
+        return good
+    if r < 0.85:
+        return rng.choice(HOSTILE)
+    return rng.choice(BAD_UTF8).hex() + ":hex"
+
+
+def as_bytes(value: str) -> bytes:
+    """The bytes of a text argument of an op (see :func:`text_value`)."""
+    return bytes.fromhex(value[:-4]) if value.endswith(":hex") else value.encode()
 
 def _variables(fmu_dir: Path) -> list:
     """``[(vr, type, causality, variability, name)]`` from the FMU's model description."""
@@ -81,7 +109,7 @@ def sequence(seed: int, variables: list, n_ops: int = 60) -> list:
 
     instance = lambda: 0 if rng.random() < 0.85 else rng.choice([1, 2])  # noqa: E731 - which instance slot
     if rng.random() < 0.7:  # a well-formed start, so that stepping is reached
-        ops += [["instantiate", 0, "good"], ["setup", 0, 0.0, None]]
+        ops += [["instantiate", 0, "good"], ["setup", 0, rng.choice([0.0] * 6 + START_TIMES[4:9]), None]]
         if rng.random() < 0.6:
             s = [v for v in settable["S"] if v[4] == "integrator"]
             if s:
@@ -89,7 +117,7 @@ def sequence(seed: int, variables: list, n_ops: int = 60) -> list:
         if rng.random() < 0.6:
             m = [v for v in settable["I"] if v[4] == "max_steps"]
             if m:
-                ops.append(["set_integer", 0, [m[0][0]], [rng.choice([200, 2000, 20000])]])
+                ops.append(["set_integer", 0, [m[0][0]], [rng.choice(MAX_STEPS)]])
         ops += [["enter", 0], ["exit", 0]]
     while len(ops) < n_ops:
         k = instance()
@@ -100,11 +128,13 @@ def sequence(seed: int, variables: list, n_ops: int = 60) -> list:
              "status", "unsupported", "garbage_handle", "get_outputs"],
             weights=[3, 2, 2, 2, 2, 1, 1, 8, 6, 2, 1, 2, 1, 1, 1, 12, 3, 3, 2, 2, 3, 1, 1, 1, 1, 4])[0]
         if op == "instantiate":
-            ops.append(["instantiate", k, rng.choice(["good"] * 6 + ["bad_guid", "bad_uri", "me_type",
-                                                                    "no_name", "no_callbacks"])])
+            variant = rng.choice(["good"] * 6 + ["bad_guid", "bad_uri", "me_type", "no_name", "no_callbacks",
+                                                 "name", "guid", "uri", "percent_uri"])
+            # name, guid, uri: that argument hostile or not UTF-8 (percent_uri: percent-encoded Latin-1)
+            text = text_value(rng, "i") if variant in ("name", "guid", "uri") else None
+            ops.append(["instantiate", k, variant] + ([text] if text is not None else []))
         elif op == "setup":
-            ops.append(["setup", k, rng.choice([0.0, 0.0, 1.0, -5.0, float("nan"), float("inf")]),
-                        rng.choice([None, None, 10.0, -1.0, float("nan")])])
+            ops.append(["setup", k, rng.choice(START_TIMES), rng.choice([None, None, 10.0, -1.0, float("nan")])])
         elif op == "set_real":
             vrs = refs("R", rng.random() < 0.9)
             if rng.random() < 0.7:  # mostly inputs, which may be set at every step
@@ -120,7 +150,7 @@ def sequence(seed: int, variables: list, n_ops: int = 60) -> list:
             ops.append(["get_integer", k, refs("I", False)])
         elif op == "set_string":
             vrs = refs("S", True)
-            vals = [rng.choice(STRINGS) if rng.random() < 0.8 else rng.choice(BAD_UTF8).hex() + ":hex" for _ in vrs]
+            vals = [rng.choice(STRINGS) if rng.random() < 0.7 else text_value(rng, "DOPRI5") for _ in vrs]
             ops.append(["set_string", k, vrs, vals])
         elif op == "get_string":
             ops.append(["get_string", k, refs("S", False)])
@@ -130,7 +160,7 @@ def sequence(seed: int, variables: list, n_ops: int = 60) -> list:
         elif op == "get_boolean":
             ops.append(["get_boolean", k, refs("B", False) or [rng.choice(variables)[0]]])
         elif op == "do_step":
-            ops.append(["do_step", k, rng.choice(["now"] * 12 + ["+1", "-1", "nan", "inf"]),
+            ops.append(["do_step", k, rng.choice(["now"] * 12 + ["+1", "-1", "nan", "inf", "max"]),
                         1e-3 if rng.random() < 0.5 else rng.choice(STEPS)])
         elif op in ("get_state", "serialize"):
             ops.append([op, k, rng.randint(0, 3)])
@@ -143,7 +173,9 @@ def sequence(seed: int, variables: list, n_ops: int = 60) -> list:
                         rng.choice(["valid", "valid", "truncated", "flipped", "other_fmu", "garbage", "empty"]),
                         rng.randint(0, 2 ** 31)])
         elif op == "debug_logging":
-            ops.append(["debug_logging", k, rng.choice([0, 1]), rng.choice([[], ["logAll"], ["logStatusError"]])])
+            ops.append(["debug_logging", k, rng.choice([0, 1]),
+                        rng.choice([[], ["logAll"], ["logStatusError"], [text_value(rng, "logAll")],
+                                    ["logAll", text_value(rng, "logStatusError")]])])
         elif op == "garbage_handle":
             ops.append(["garbage_handle", rng.choice([1, 8, 0xDEADBEEF, 2 ** 40])])
         else:
@@ -302,11 +334,13 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
         if name == "instantiate":
             if h is not None:
                 continue
-            variant = op[2]
-            guid = b"{bad}" if variant == "bad_guid" else md.guid.encode()
-            loc = b"file:///nonexistent/resources" if variant == "bad_uri" else uri
-            new = F["fmi2Instantiate"](None if variant == "no_name" else f"i{k}".encode(),
-                                       0 if variant == "me_type" else 1, guid, loc,
+            variant, text = op[2], as_bytes(op[3]) if len(op) > 3 else None
+            guid = b"{bad}" if variant == "bad_guid" else md.guid.encode() + text if variant == "guid" \
+                else md.guid.encode()
+            loc = {"bad_uri": b"file:///nonexistent/resources", "uri": uri + text if variant == "uri" else None,
+                   "percent_uri": uri + b"%F6"}.get(variant) or uri
+            name_ = None if variant == "no_name" else text if variant == "name" else f"i{k}".encode()
+            new = F["fmi2Instantiate"](name_, 0 if variant == "me_type" else 1, guid, loc,
                                        None if variant == "no_callbacks" else byref(cb), 0, 0)
             count(name, 0 if new else 3)
             if new:
@@ -360,8 +394,7 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
             count(name, F[fn](h, vr, len(vrs), vals))
         elif name == "set_string":
             vrs = op[2]
-            raw = [bytes.fromhex(v[:-4]) if v.endswith(":hex") else v.encode() for v in op[3]]
-            vals = arr(c_char_p, raw)
+            vals = arr(c_char_p, [as_bytes(v) for v in op[3]])
             count(name, F["fmi2SetString"](h, arr(c_uint, vrs), len(vrs), vals))
         elif name == "get_string":
             vrs = op[2]
@@ -373,10 +406,13 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
         elif name == "do_step":
             t_host = times.get(k, 0.0)
             t = {"now": t_host, "+1": t_host + 1.0, "-1": t_host - 1.0, "nan": float("nan"),
-                 "inf": float("inf")}[op[2]]
+                 "inf": float("inf"), "max": 1.7976931348623157e308}[op[2]]
             s = count(name, F["fmi2DoStep"](h, t, op[3], 1))
             if s == 0:
                 times[k] = t + op[3]
+                last = c_double()
+                s2 = count("status", F["fmi2GetRealStatus"](h, 2, byref(last)))  # fmi2LastSuccessfulTime
+                check_finite("fmi2GetRealStatus(fmi2LastSuccessfulTime) after fmi2DoStep", [last.value], s2)
                 vals = arr(c_double, [0.0] * len(outputs))
                 s2 = count("get_outputs", F["fmi2GetReal"](h, arr(c_uint, outputs), len(outputs), vals))
                 check_finite("fmi2GetReal(outputs) after fmi2DoStep", list(vals), s2)
@@ -430,7 +466,7 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
                     F["fmi2FreeFMUstate"](h, byref(old))
                 states[op[2]] = st
         elif name == "debug_logging":
-            cats = arr(c_char_p, [c.encode() for c in op[3]])
+            cats = arr(c_char_p, [as_bytes(c) for c in op[3]])
             count(name, F["fmi2SetDebugLogging"](h, op[2], len(op[3]), cats))
         elif name == "status":
             t = c_double()
@@ -573,10 +609,11 @@ def _zygote_main() -> None:
         out.flush()
 
 
-def campaign(fmus: dict, seeds, workers: int = 2, n_ops: int = 60, timeout: float = 120.0, progress=None) -> dict:
+def campaign(fmus: dict, seeds, workers: int = 2, n_ops: int = 60, timeout: float = 120.0, progress=None,
+             on_result=None) -> dict:
     """Fuzz each FMU of ``fmus`` (``{name: (extracted folder, another FMU's extracted folder)}``)
     with every seed. Returns ``{"counts": {fmu: {outcome: n}}, "failures": [...], "calls": n,
-    "seconds": wall time}``."""
+    "seconds": wall time}``; ``on_result(fmu, seed, outcome)`` is called after each sequence."""
     jobs = []
     for name, (d, other) in fmus.items():
         variables = _variables(Path(d))
@@ -604,6 +641,8 @@ def campaign(fmus: dict, seeds, workers: int = 2, n_ops: int = 60, timeout: floa
             calls += r["calls"] or 0
             if r["outcome"] != "ok":
                 failures.append({"fmu": name, "seed": seed, **r})
+            if on_result:
+                on_result(name, seed, r)
             if progress:
                 progress(k + 1, len(jobs))
     for z in zygotes:

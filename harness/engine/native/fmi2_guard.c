@@ -17,9 +17,15 @@
  *   the wrong state returns fmi2Error with a log line and changes nothing.
  * - Arguments checked against the model description (resources/flexarm_runtime.txt): value
  *   references and their types, causality and variability (a fixed parameter cannot be set
- *   after initialization, an output never), NULL arrays, non-finite Real values, strings that
- *   are not UTF-8, steps and times that are not finite and positive, a communication point
- *   that is not the FMU's time. A refused call returns fmi2Error and changes nothing.
+ *   after initialization, an output never), NULL arrays, non-finite Real values, steps and times
+ *   that are not finite and positive, a step whose end is not a finite time after its start, a
+ *   communication point that is not the FMU's time. A refused call returns fmi2Error and changes
+ *   nothing.
+ * - Text checked before Python sees it: every string a host passes (the GUID, the resource
+ *   location, log categories, String values) must be UTF-8 (strict, as Python decodes it; a
+ *   Latin-1 byte would reach pythonfmu as a NULL object and end the host); one that is not is
+ *   refused with a log line quoting it with its other bytes written \xNN. The instance name may
+ *   be any bytes: one that is not UTF-8 is used, and logged, written so.
  * - Statuses that say what happened: pythonfmu returns fmi2OK from calls whose Python side
  *   logged an error (a refused parameter at fmi2ExitInitializationMode); here a call whose
  *   Python side logged an error returns fmi2Error (fmi2Discard for fmi2DoStep, whose state is
@@ -61,6 +67,8 @@
 #define INNER_LIBRARY "pythonfmu-export.so"
 #define MAX_NVR (1u << 20)           /* values per get/set call */
 #define MAX_STRING (1u << 16)         /* bytes per String value */
+#define MAX_TEXT (1u << 16)           /* bytes of a GUID, resource location or log category */
+#define SHOWN 256                     /* bytes of a host's text quoted in a log line */
 #define MAX_STATE_BYTES (1ull << 30)  /* a serialized FMU state */
 #define MIN_STEP 1e-12                /* s; and 1e-12 relative to the time */
 #define POOL_MAX 4                    /* freed pythonfmu instances kept per FMU for reuse */
@@ -312,21 +320,6 @@ static fmi2Status finish(Instance *I, const char *fn, fmi2Status s, int state_on
     return s;
 }
 
-/* ------------------------------------------------------------------ small utilities */
-static int valid_utf8(const unsigned char *s, size_t max) {
-    size_t i = 0;
-    while (s[i]) {
-        unsigned c = s[i];
-        int n = c < 0x80 ? 0 : (c >> 5) == 6 ? 1 : (c >> 4) == 14 ? 2 : (c >> 3) == 30 ? 3 : -1;
-        if (n < 0 || (n == 1 && c < 0xC2)) return 0;
-        for (int k = 1; k <= n; k++)
-            if ((s[i + k] & 0xC0) != 0x80) return 0;
-        i += (size_t)n + 1;
-        if (i > max) return 0;
-    }
-    return 1;
-}
-
 /* ------------------------------------------------------------------ the runtime file */
 static void free_model(Model *m) {
     size_t k;
@@ -490,41 +483,52 @@ const char *fmi2GetVersion(void) { return fmi2Version; }
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
-    char err[2048] = "";
-    char *resources;
+    char err[2048] = "", shown[SHOWN];
+    char *resources, *name;
+    int renamed;
     Model *m;
     Instance *I;
     if (!functions) return NULL;
     if (!instanceName || !*instanceName) { early_log(functions, "?", "fmi2Instantiate: instanceName is empty"); return NULL; }
-    if (fmuType != fmi2CoSimulation) {
-        early_log(functions, instanceName, "fmi2Instantiate: this FMU supports co-simulation only (fmuType = %d)",
-                  (int)fmuType);
-        return NULL;
-    }
+    /* Any bytes make a name (FMI 2.0 says nothing of its encoding), but Python takes text: a name
+     * that is not UTF-8 is used, and logged, with its other bytes written \xNN. */
+    renamed = !flx_utf8_ok(instanceName, MAX_TEXT);
+    name = renamed ? flx_escape_dup(instanceName) : (char *)instanceName;
+    if (!name) return NULL;
+#define FAIL(...) do { early_log(functions, name, __VA_ARGS__); if (renamed) free(name); return NULL; } while (0)
+    if (fmuType != fmi2CoSimulation)
+        FAIL("fmi2Instantiate: this FMU supports co-simulation only (fmuType = %d)", (int)fmuType);
+    if (!fmuGUID || !flx_utf8_ok(fmuGUID, MAX_TEXT))
+        FAIL("fmi2Instantiate: fmuGUID '%s' is not UTF-8 text", flx_escape(fmuGUID, shown, sizeof shown));
+    if (!fmuResourceLocation || !flx_utf8_ok(fmuResourceLocation, MAX_TEXT))
+        FAIL("fmi2Instantiate: fmuResourceLocation '%s' is not UTF-8 text",
+             flx_escape(fmuResourceLocation, shown, sizeof shown));
     resources = flx_resources_path(fmuResourceLocation, 0);
-    if (!resources) {
-        early_log(functions, instanceName, "fmi2Instantiate: fmuResourceLocation '%s' is not a local folder",
-                  fmuResourceLocation ? fmuResourceLocation : "(NULL)");
-        return NULL;
-    }
+    if (!resources)
+        FAIL("fmi2Instantiate: fmuResourceLocation '%s' is not a local folder (whose path is UTF-8 text)",
+             flx_escape(fmuResourceLocation, shown, sizeof shown));
     m = model_for(resources, err, sizeof err);
-    if (!m) { early_log(functions, instanceName, "fmi2Instantiate: %s", err); free(resources); return NULL; }
-    if (!fmuGUID || strcmp(fmuGUID, m->guid)) {
-        early_log(functions, instanceName, "fmi2Instantiate: GUID '%s' is not this FMU's (%s)",
-                  fmuGUID ? fmuGUID : "(NULL)", m->guid);
+    if (!m) { free(resources); FAIL("fmi2Instantiate: %s", err); }
+    if (strcmp(fmuGUID, m->guid)) {
         free(resources);
-        return NULL;
+        FAIL("fmi2Instantiate: GUID '%s' is not this FMU's (%s)", flx_escape(fmuGUID, shown, sizeof shown), m->guid);
     }
     if (!flx_ensure_python(&m->python, err, sizeof err) || !load_inner(err, sizeof err)) {
-        early_log(functions, instanceName, "fmi2Instantiate: %s", err);
         free(resources);
+        FAIL("fmi2Instantiate: %s", err);
+    }
+#undef FAIL
+    I = calloc(1, sizeof *I);
+    if (!I || !(I->name = renamed ? name : flx_dup(instanceName))) {
+        free(I); free(resources); if (renamed) free(name);
         return NULL;
     }
-    I = calloc(1, sizeof *I);
-    if (!I || !(I->name = flx_dup(instanceName))) { free(I); free(resources); return NULL; }
     I->model = m;
     I->host = *functions;
     I->logging_on = loggingOn != fmi2False;
+    if (renamed)
+        guard_log(I, fmi2Warning, "fmi2Instantiate: instanceName is not UTF-8 text; this instance is '%s' "
+                  "(the other bytes written \\xNN)", I->name);
     pthread_mutex_lock(&g_lock);
     if ((I->slot = m->pool) != NULL) { /* a freed instance, already reset */
         m->pool = I->slot->next;
@@ -544,13 +548,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         sl->user = I;
         I->slot = sl;
         pthread_mutex_lock(&g_create);
-        sl->inner = inner.Instantiate(instanceName, fmuType, m->guid, resources, &sl->cb, visible, fmi2True);
+        sl->inner = inner.Instantiate(I->name, fmuType, m->guid, resources, &sl->cb, visible, fmi2True);
         /* pythonfmu's interpreter guard: reset it now, while it is alive (see the top of this file) */
         if (inner.finalize_python) inner.finalize_python();
         pthread_mutex_unlock(&g_create);
         if (!sl->inner || I->worst >= fmi2Error) {
             if (sl->inner && I->worst < fmi2Fatal) inner.FreeInstance(sl->inner);
-            early_log(functions, instanceName, "fmi2Instantiate failed: %s",
+            early_log(functions, I->name, "fmi2Instantiate failed: %s",
                       I->reason[0] ? I->reason : "(no message)");
             if (!sl->inner || I->worst < fmi2Fatal) free(sl); /* else pythonfmu may still log through it */
             free(I->name);
@@ -629,8 +633,15 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
         guard_log(I, fmi2Error, "%s: nCategories = %zu is too many", fn_, nCategories);
         return fmi2Error;
     }
-    for (k = 0; k < nCategories; k++)
+    for (k = 0; k < nCategories; k++) {
+        char shown[SHOWN];
         if (!categories[k]) { guard_log(I, fmi2Error, "%s: category %zu is NULL", fn_, k); return fmi2Error; }
+        if (!flx_utf8_ok(categories[k], MAX_TEXT)) {
+            guard_log(I, fmi2Error, "%s: category %zu, '%s', is not UTF-8 text (nothing was changed)", fn_, k,
+                      flx_escape(categories[k], shown, sizeof shown));
+            return fmi2Error;
+        }
+    }
     for (k = 0; k < I->n_categories; k++) free(I->categories[k]);
     free(I->categories);
     I->categories = nCategories ? calloc(nCategories, sizeof *I->categories) : NULL;
@@ -810,7 +821,7 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
             guard_log(I, fmi2Error, "%s: the value of %s is NULL", fn_, I->model->vars[vr[i]].name);
             return fmi2Error;
         }
-        if (!valid_utf8((const unsigned char *)value[i], MAX_STRING)) {
+        if (!flx_utf8_ok(value[i], MAX_STRING)) {
             guard_log(I, fmi2Error, "%s: the value of %s is not UTF-8 text of at most %u bytes", fn_,
                       I->model->vars[vr[i]].name, MAX_STRING);
             return fmi2Error;
@@ -1050,6 +1061,11 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     }
     if (!(isfinite(h) && h > 0)) {
         guard_log(I, fmi2Error, "%s: communicationStepSize = %g must be > 0 and finite", fn_, h);
+        return fmi2Error;
+    }
+    if (!isfinite(t + h) || !(t + h > t)) {
+        guard_log(I, fmi2Error, "%s: the step's end, currentCommunicationPoint + communicationStepSize = %.17g + "
+                  "%.17g s, is not a finite time after its start", fn_, t, h);
         return fmi2Error;
     }
     floor_h = MIN_STEP * (fabs(t) > 1.0 ? fabs(t) : 1.0);

@@ -32,8 +32,14 @@
  *   refused FMU state (the slave then changed nothing) leaves the state as it was. fmi3Discard
  *   from fmi3DoStep (the slave kept its state) leaves the instance in StepMode.
  * - Arguments that would make pythonfmu3 dereference NULL, and a start time, stop time,
- *   tolerance, communication point or step that is not finite (a step must be > 0), are refused
- *   with fmi3Error before the call reaches pythonfmu3; the state stays as it was.
+ *   tolerance, communication point or step that is not finite (a step must be > 0, and end at a
+ *   finite time after its start), are refused with fmi3Error before the call reaches pythonfmu3;
+ *   the state stays as it was.
+ * - Text checked before Python sees it: the instantiation token, the resource path, log categories
+ *   and String values must be UTF-8 (strict, as Python decodes it; a Latin-1 byte would reach
+ *   pythonfmu3 as a NULL object and end the host); one that is not is refused with a log line
+ *   quoting it with its other bytes written \xNN. The instance name may be any bytes: one that is
+ *   not UTF-8 is used, and logged, written so.
  * - Handles that cannot crash the host: instances and FMU states are records of this library,
  *   looked up before use. A handle that is no live instance (freed, NULL, foreign or garbage)
  *   answers fmi3Error and never reaches pythonfmu3 (which would dereference it); fmi3FreeInstance
@@ -78,6 +84,9 @@
 
 #define INNER_LIBRARY "pythonfmu3-export.so"
 #define MAX_STATE_BYTES (1ull << 30) /* a serialized FMU state */
+#define MAX_TEXT (1u << 16)          /* bytes of an instantiation token, resource path or log category */
+#define MAX_STRING (1u << 16)        /* bytes per String value */
+#define SHOWN 256                    /* bytes of a host's text quoted in a log line */
 
 /* ------------------------------------------------------------------ the wrapped library */
 static pthread_mutex_t g_lock = PTHREAD_MUTEX_INITIALIZER;    /* registries, loading */
@@ -314,6 +323,14 @@ static int has_null(const fmi3String a[], size_t n) {
     return 0;
 }
 
+/* Whether one of the n strings is not UTF-8 text of at most ``max`` bytes (NULL ones are checked
+ * by has_null): Python decodes them strictly, and pythonfmu3 would hand it a NULL object. */
+static int not_utf8(const fmi3String a[], size_t n, size_t max) {
+    for (size_t k = 0; a && k < n; k++)
+        if (a[k] && !flx_utf8_ok(a[k], max)) return 1;
+    return 0;
+}
+
 /* Opens a function on instance ``instance`` allowed in the states ``mask``. */
 #define BEGIN(fn, mask)                                    \
     Instance *I = find_instance(instance);                 \
@@ -370,7 +387,8 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fm
                                                      fmi3IntermediateUpdateCallback intermediateUpdate) {
     fmi3InstantiateCoSimulationTYPE *f;
     void (*finalize)(void);
-    char err[2048] = "", *resources;
+    char err[2048] = "", *resources, *name, shown[SHOWN];
+    int renamed;
     Instance *I;
     Model *m;
     const char *fn = "fmi3InstantiateCoSimulation";
@@ -378,8 +396,9 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fm
         log_to(logMessage, instanceEnvironment, fmi3Error, "%s: instanceName is empty", fn);
         return NULL;
     }
-    if (!instantiationToken) {
-        log_to(logMessage, instanceEnvironment, fmi3Error, "%s: instantiationToken is NULL", fn);
+    if (!instantiationToken || !flx_utf8_ok(instantiationToken, MAX_TEXT)) {
+        log_to(logMessage, instanceEnvironment, fmi3Error, "%s: instantiationToken '%s' is not UTF-8 text", fn,
+               flx_escape(instantiationToken, shown, sizeof shown));
         return NULL;
     }
     if (eventModeUsed) {
@@ -392,9 +411,14 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fm
                "(nRequiredIntermediateVariables = %zu)", fn, nRequiredIntermediateVariables);
         return NULL;
     }
+    if (!resourcePath || !flx_utf8_ok(resourcePath, MAX_TEXT)) {
+        log_to(logMessage, instanceEnvironment, fmi3Error, "%s: resourcePath '%s' is not UTF-8 text", fn,
+               flx_escape(resourcePath, shown, sizeof shown));
+        return NULL;
+    }
     if (!(resources = flx_resources_path(resourcePath, 1))) {
-        log_to(logMessage, instanceEnvironment, fmi3Error, "%s: resourcePath '%s' is not a local folder", fn,
-               resourcePath ? resourcePath : "(NULL)");
+        log_to(logMessage, instanceEnvironment, fmi3Error, "%s: resourcePath '%s' is not a local folder (whose path "
+               "is UTF-8 text)", fn, flx_escape(resourcePath, shown, sizeof shown));
         return NULL;
     }
     if (!(m = model_for(resources, err, sizeof err))) {
@@ -404,7 +428,7 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fm
     }
     if (m->token && strcmp(instantiationToken, m->token)) {
         log_to(logMessage, instanceEnvironment, fmi3Error, "%s: instantiationToken '%s' is not this FMU's (%s)", fn,
-               instantiationToken, m->token);
+               flx_escape(instantiationToken, shown, sizeof shown), m->token);
         free(resources);
         return NULL;
     }
@@ -416,23 +440,31 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fm
         free(resources);
         return NULL;
     }
-    if (!(I = calloc(1, sizeof *I))) {
+    /* Any bytes make a name, but Python takes text: a name that is not UTF-8 is used, and logged,
+     * with its other bytes written \xNN. */
+    renamed = !flx_utf8_ok(instanceName, MAX_TEXT);
+    if (!(I = calloc(1, sizeof *I)) || !(name = renamed ? flx_escape_dup(instanceName) : (char *)instanceName)) {
         log_to(logMessage, instanceEnvironment, fmi3Error, "%s: out of memory", fn);
+        free(I);
         free(resources);
         return NULL;
     }
+    if (renamed)
+        log_to(logMessage, instanceEnvironment, fmi3Warning, "%s: instanceName is not UTF-8 text; this instance is "
+               "'%s' (the other bytes written \\xNN)", fn, name);
     I->model = m;
     I->env = instanceEnvironment;
     I->log = logMessage;
     finalize = (void (*)(void))inner_function(&inner_finalize, "finalizePythonInterpreter");
     pthread_mutex_lock(&g_create);
     /* early return and intermediate update: never used (the slave's step returns at its end) */
-    I->inner = f(instanceName, instantiationToken, resources, visible, loggingOn, fmi3False, earlyReturnAllowed,
+    I->inner = f(name, instantiationToken, resources, visible, loggingOn, fmi3False, earlyReturnAllowed,
                  requiredIntermediateVariables, nRequiredIntermediateVariables, I, inner_log, intermediateUpdate);
     /* pythonfmu3's interpreter guard: reset it now, while it is alive (see the top of this file) */
     if (finalize) finalize();
     pthread_mutex_unlock(&g_create);
     free(resources);
+    if (renamed) free(name); /* pythonfmu3 keeps its own copy */
     if (!I->inner) {
         /* I stays allocated: pythonfmu3 was given it as its logging environment */
         log_to(logMessage, instanceEnvironment, fmi3Error, "%s failed: %s", fn,
@@ -534,6 +566,11 @@ FMI3_Export fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentComm
     }
     if (!(isfinite(h) && h > 0)) {
         snprintf(why, sizeof why, "communicationStepSize = %g must be > 0 and finite", h);
+        return refuse(I, fn_, why);
+    }
+    if (!isfinite(t + h) || !(t + h > t)) {
+        snprintf(why, sizeof why, "the step's end, currentCommunicationPoint + communicationStepSize = %.17g + "
+                 "%.17g s, is not a finite time after its start", t, h);
         return refuse(I, fn_, why);
     }
     if (!f) return fmi3Error;

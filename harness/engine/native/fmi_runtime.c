@@ -63,7 +63,8 @@ char *flx_resources_path(const char *location, int plain_path) {
     }
     *o = 0;
     while (o > out + 1 && o[-1] == '/') *--o = 0;
-    if (strlen(out) != (size_t)(o - out) || !flx_is_dir(out)) { free(out); return NULL; } /* an encoded NUL */
+    /* an encoded NUL, or a path Python cannot decode (the slave gets it as text) */
+    if (strlen(out) != (size_t)(o - out) || !flx_utf8_ok(out, PATH_MAX) || !flx_is_dir(out)) { free(out); return NULL; }
     return out;
 }
 
@@ -104,6 +105,62 @@ uint32_t flx_crc32(const unsigned char *p, size_t n) {
         for (int k = 0; k < 8; k++) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
     }
     return ~c;
+}
+
+/* The length (1 to 4) of the valid UTF-8 sequence at ``s``, 0 if there is none (or s is at its NUL). */
+static size_t utf8_sequence(const unsigned char *s) {
+    unsigned c = s[0], cp, min;
+    size_t n;
+    if (c == 0) return 0;
+    if (c < 0x80) return 1;
+    if (c >= 0xC2 && c <= 0xDF) { n = 1; cp = c & 0x1Fu; min = 0x80; }
+    else if ((c & 0xF0) == 0xE0) { n = 2; cp = c & 0x0Fu; min = 0x800; }
+    else if (c >= 0xF0 && c <= 0xF4) { n = 3; cp = c & 0x07u; min = 0x10000; }
+    else return 0;
+    for (size_t k = 1; k <= n; k++) { /* a NUL ends it too: (0 & 0xC0) != 0x80 */
+        if ((s[k] & 0xC0) != 0x80) return 0;
+        cp = (cp << 6) | (s[k] & 0x3Fu);
+    }
+    if (cp < min || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF)) return 0;
+    return n + 1;
+}
+
+int flx_utf8_ok(const char *str, size_t max) {
+    const unsigned char *s = (const unsigned char *)str;
+    size_t i = 0, n;
+    if (!s) return 0;
+    while (s[i]) {
+        if (!(n = utf8_sequence(s + i))) return 0;
+        i += n;
+        if (i > max) return 0;
+    }
+    return 1;
+}
+
+char *flx_escape(const char *str, char *out, size_t n) {
+    const unsigned char *s = (const unsigned char *)str;
+    size_t o = 0, k;
+    if (n == 0) return out;
+    if (!s) { snprintf(out, n, "(NULL)"); return out; }
+    while (*s) {
+        size_t len = utf8_sequence(s);
+        int plain = len > 1 || (len == 1 && *s >= 0x20 && *s != 0x7F && *s != '\\');
+        size_t need = plain ? len : 4;
+        if (o + need + 4 > n) { /* no room for this and "...": cut */
+            if (n >= 4) { while (o + 4 > n) o--; memcpy(out + o, "...", 3); o += 3; }
+            break;
+        }
+        if (plain) { for (k = 0; k < len; k++) out[o++] = (char)s[k]; s += len; }
+        else { snprintf(out + o, 5, "\\x%02x", *s); o += 4; s++; }
+    }
+    out[o < n ? o : n - 1] = 0;
+    return out;
+}
+
+char *flx_escape_dup(const char *s) {
+    size_t n = s ? 4 * strlen(s) + 8 : 8;
+    char *out = malloc(n);
+    return out ? flx_escape(s, out, n) : NULL;
 }
 
 int flx_beside_this_library(const char *name, char *path, size_t n) {

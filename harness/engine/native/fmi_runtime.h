@@ -56,4 +56,20 @@ int flx_beside_this_library(const char *name, char *path, size_t n);
 
 uint32_t flx_crc32(const unsigned char *p, size_t n);
 
+/* Text a host passes (instance names, GUIDs, paths, categories, String values) reaches Python,
+ * which decodes it as strict UTF-8: a string that is not (a Latin-1 byte, a truncated sequence,
+ * an overlong form, a surrogate, above U+10FFFF) would make the export library hand Python a
+ * NULL object and end the host. */
+
+/* 1 if ``s`` (not NULL) is valid UTF-8 of at most ``max`` bytes, else 0. */
+int flx_utf8_ok(const char *s, size_t max);
+
+/* ``s`` for a log line or a name: every byte that is not part of valid UTF-8, every control
+ * character and the backslash written as \xNN, at most ``n`` - 1 bytes (cut with "..."); "(NULL)"
+ * for NULL. Returns ``out``. */
+char *flx_escape(const char *s, char *out, size_t n);
+
+/* flx_escape into a new buffer large enough for all of ``s`` (malloc); NULL if out of memory. */
+char *flx_escape_dup(const char *s);
+
 #endif
