@@ -100,9 +100,36 @@ if AVAILABLE:
     except Exception:  # noqa: BLE001 - numba's own cache locations still work
         pass
 
-#: Status codes of :func:`dopri5_advance` and :func:`radau5_advance`; ``WORK_LIMIT``: the
-#: step budget (``max_steps``, accepted and rejected steps) ran out before the end.
-OK, STEP_UNDERFLOW, NOT_POSITIVE_DEFINITE, NOT_FINITE, WORK_LIMIT = 0, 1, 2, 3, 4
+#: Status codes of :func:`dopri5_advance`, :func:`radau5_advance` and :func:`bdf5_advance`;
+#: ``WORK_LIMIT``: the step budget (``max_steps``, accepted and rejected steps) ran out before
+#: the end; ``TIME_LIMIT``: the wall-clock deadline passed before the end.
+OK, STEP_UNDERFLOW, NOT_POSITIVE_DEFINITE, NOT_FINITE, WORK_LIMIT, TIME_LIMIT = 0, 1, 2, 3, 4, 5
+
+if AVAILABLE:
+    # The wall clock inside the kernels: libc's clock_gettime, which every process has, named
+    # (not an address), so that the kernels stay cacheable. CLOCK_MONOTONIC is the clock of
+    # Python's time.monotonic(), in which the deadlines are given.
+    _clock_gettime = numba.types.ExternalFunction(
+        "clock_gettime", numba.types.int32(numba.types.int32, numba.types.voidptr))
+    _CLOCK_MONOTONIC = 1
+
+    @njit(cache=True)
+    def monotonic():
+        """``time.monotonic()`` (s), callable from the kernels."""
+        ts = np.zeros(2, np.int64)
+        _clock_gettime(_CLOCK_MONOTONIC, ts.ctypes)
+        return ts[0] + ts[1] * 1e-9
+else:
+    def monotonic():
+        import time
+        return time.monotonic()
+
+
+@njit(cache=True)
+def _past(deadline, n_taken):
+    """Whether the wall-clock ``deadline`` (``time.monotonic()`` seconds; inf: none) has passed,
+    looked at every 8th step (a clock read costs about what a right-hand side of a short chain does)."""
+    return (n_taken & 7) == 0 and deadline < math.inf and monotonic() > deadline
 
 # Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODEs I, table 5.2), shared with the
 # numpy twin in fmu_src.plant: nodes DP_C, stages DP_A (row s: the weights of stages < s),
@@ -553,14 +580,17 @@ def _rhs(t, y, out, md, u, ws):
 
 
 @njit(cache=True, error_model="numpy")
-def dopri5_advance(t, h, y0, dt, rtol, atol, md, u, stats, max_steps):
+def dopri5_advance(t, h, y0, dt, rtol, atol, md, u, stats, max_steps, wall_time):
     """Integrate from ``t`` over ``h`` (s) with the carried step proposal ``dt`` (0: none),
-    taking at most ``max_steps`` steps (accepted and rejected).
+    taking at most ``max_steps`` steps (accepted and rejected), and stopping (``TIME_LIMIT``)
+    once it has computed for ``wall_time`` seconds (``inf``: never; the clock starts here, so a
+    first call's compilation or cache load does not count).
 
     Returns ``(status, y, dt_next, t_reached)``: on failure ``y`` is the input state
     and ``t_reached`` where the integration stopped. Step-size control as
     ``PlantSimulator._dopri5``. Counts are added to ``stats`` (:data:`STATS`).
     """
+    deadline = monotonic() + wall_time if wall_time < math.inf else math.inf
     ny = y0.size
     k = np.zeros((7, ny))
     t_end = t + h
@@ -577,6 +607,8 @@ def dopri5_advance(t, h, y0, dt, rtol, atol, md, u, stats, max_steps):
     while t < t_end:
         if n_taken >= max_steps:
             return WORK_LIMIT, y0.copy(), dt, t
+        if _past(deadline, n_taken):
+            return TIME_LIMIT, y0.copy(), dt, t
         n_taken += 1
         last = t + dt >= t_end - eps
         step = t_end - t if last else dt
@@ -1057,13 +1089,15 @@ def _radau_error_norm(e, y, Z, rtol, atol):
 
 
 @njit(cache=True, error_model="numpy")
-def radau5_advance(t, h, y0, dt, rtol, atol, md, u, stats, max_steps):
+def radau5_advance(t, h, y0, dt, rtol, atol, md, u, stats, max_steps, wall_time):
     """Integrate from ``t`` over ``h`` (s) with RADAU5; ``dt`` the carried step proposal
-    (0: none), at most ``max_steps`` steps (accepted and rejected). The structured Jacobian
+    (0: none), at most ``max_steps`` steps (accepted and rejected), for at most ``wall_time``
+    seconds (as :func:`dopri5_advance`). The structured Jacobian
     is made afresh at the start of every step (it costs about one right-hand side), so
     nothing but the step proposal is carried between calls. Returns
     ``(status, y, dt_next, t_reached)`` as :func:`dopri5_advance`.
     """
+    deadline = monotonic() + wall_time if wall_time < math.inf else math.inf
     ny = y0.size
     ws = workspace(md, stats)
     jd, Fr, Fc = newton_workspace(md)
@@ -1108,6 +1142,8 @@ def radau5_advance(t, h, y0, dt, rtol, atol, md, u, stats, max_steps):
                 return STEP_UNDERFLOW, y0.copy(), dt, t
             if n_taken >= max_steps:
                 return WORK_LIMIT, y0.copy(), dt, t
+            if _past(deadline, n_taken):
+                return TIME_LIMIT, y0.copy(), dt, t
             n_taken += 1
             # land on t_end in equal steps no longer than dt (no sliver of a last step: at a
             # tiny step the Newton corrections drown in round-off)
@@ -1279,13 +1315,14 @@ def _rms(v, scale):
 
 
 @njit(cache=True, error_model="numpy")
-def bdf5_advance(t, h, y0, carry, rtol, atol, md, u, stats, max_steps):
+def bdf5_advance(t, h, y0, carry, rtol, atol, md, u, stats, max_steps, wall_time):
     """Integrate from ``t`` over ``h`` (s) with BDF5, at most ``max_steps`` steps (accepted and
-    rejected), continuing the history in ``carry`` (:func:`bdf_carry_size`; its first entry 0:
+    rejected) and for at most ``wall_time`` seconds (as :func:`dopri5_advance`), continuing the history in ``carry`` (:func:`bdf_carry_size`; its first entry 0:
     none, start at order 1) if it belongs to ``y0``. On success ``carry`` holds the history at
     ``t + h``; on failure it is unchanged. Returns ``(status, y, t_reached)``; on failure ``y``
     is the input state. Steps are made to land on ``t + h``: the inputs change there.
     """
+    deadline = monotonic() + wall_time if wall_time < math.inf else math.inf
     ny = y0.size
     K = _BDF_MAX_ORDER + 3
     ws = workspace(md, stats)
@@ -1362,6 +1399,8 @@ def bdf5_advance(t, h, y0, carry, rtol, atol, md, u, stats, max_steps):
                 return STEP_UNDERFLOW, y0.copy(), t
             if n_taken >= max_steps:
                 return WORK_LIMIT, y0.copy(), t
+            if _past(deadline, n_taken):
+                return TIME_LIMIT, y0.copy(), t
             n_taken += 1
             if hs != h_D:
                 _bdf_change_D(D, order, hs / h_D, R, Uc, RU, tmpk)

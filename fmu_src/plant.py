@@ -18,6 +18,7 @@ from __future__ import annotations
 import ctypes
 import math
 import sys
+import time
 import warnings
 from dataclasses import dataclass, field
 
@@ -72,6 +73,13 @@ AUTO_DENSE_LIMIT = 200
 #: rejected). A step that needs more is refused with the state unchanged, so a host that asks
 #: for a huge communication step gets an answer in bounded time.
 DEFAULT_MAX_STEPS = 20_000
+#: The largest ``max_steps`` accepted: ten million steps, minutes of computing for one
+#: :meth:`PlantSimulator.advance` of a short chain (about 15 us per DOPRI5 step at 2 x 4
+#: bars), hours for a long one; more is no budget but a hang.
+MAX_STEPS_LIMIT = 10_000_000
+#: The wall-clock time (s) one :meth:`PlantSimulator.advance` may take by default: a step
+#: still running then is refused with the state unchanged, whatever ``max_steps`` allows.
+DEFAULT_MAX_STEP_WALL_TIME = 60.0
 #: The smallest step :meth:`PlantSimulator.advance` takes, relative to ``max(1 s, |t|)``: below
 #: it the step is not resolved in double precision (and scipy's LSODA does not return).
 MIN_RELATIVE_STEP = 1e-12
@@ -89,6 +97,11 @@ def _floats(a) -> list:
 
 class IntegrationError(ArithmeticError):
     """The plant could not be advanced; the state is left as it was before the step."""
+
+
+class StepTimeout(IntegrationError):
+    """A step took longer than its wall-clock budget (``max_step_wall_time``); the state is
+    left as it was before the step."""
 
 
 @dataclass
@@ -340,7 +353,13 @@ class PlantSimulator:
         to round-off.
     max_steps : int, optional
         Integrator steps (accepted and rejected) one :meth:`advance` may take
-        (:data:`DEFAULT_MAX_STEPS`); more raise :class:`IntegrationError`.
+        (:data:`DEFAULT_MAX_STEPS`, at most :data:`MAX_STEPS_LIMIT`); more raise
+        :class:`IntegrationError`.
+    max_step_wall_time : float, optional
+        Wall-clock seconds one :meth:`advance` may take (:data:`DEFAULT_MAX_STEP_WALL_TIME`);
+        a step still running then raises :class:`StepTimeout` (the compiled integrators read
+        the clock every 8 steps, so it stops within 8 steps of the deadline, and start it
+        when they start, so a first call's compilation or cache load does not count).
 
     Attributes
     ----------
@@ -351,15 +370,23 @@ class PlantSimulator:
     """
 
     def __init__(self, params: ArmParameters, rtol: float = 1e-8, atol: float = 1e-10,
-                 method: str = "auto", compiled: bool | None = None, max_steps: int = DEFAULT_MAX_STEPS):
+                 method: str = "auto", compiled: bool | None = None, max_steps: int = DEFAULT_MAX_STEPS,
+                 max_step_wall_time: float = DEFAULT_MAX_STEP_WALL_TIME):
         if method not in METHODS:
             raise ValueError(f"invalid parameter method = {method!r}: must be one of {', '.join(METHODS)}")
         for name, v in (("rtol", rtol), ("atol", atol)):
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"invalid parameter {name} = {v!r}: must be > 0 and finite")
-        if isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 1:
-            raise ValueError(f"invalid parameter max_steps = {max_steps!r}: must be an integer >= 1")
+        if isinstance(max_steps, bool) or not isinstance(max_steps, (int, float, np.integer, np.floating)) or \
+                not math.isfinite(max_steps) or int(max_steps) != max_steps or not 1 <= max_steps <= MAX_STEPS_LIMIT:
+            raise ValueError(f"invalid parameter max_steps = {max_steps!r}: must be an integer from 1 to "
+                             f"{MAX_STEPS_LIMIT} (one step's work; a larger one is no bound but a hang)")
+        if isinstance(max_step_wall_time, bool) or not isinstance(max_step_wall_time, (int, float, np.number)) or \
+                not (math.isfinite(max_step_wall_time) and max_step_wall_time > 0):
+            raise ValueError(f"invalid parameter max_step_wall_time = {max_step_wall_time!r}: must be > 0 s and finite")
         self.max_steps = int(max_steps)
+        self.max_step_wall_time = float(max_step_wall_time)
+        self._deadline = math.inf
         self.params = params
         self.model = ArmModel(params)
         self.rtol, self.atol = float(rtol), float(atol)
@@ -468,6 +495,8 @@ class PlantSimulator:
         while t < t_end:
             if n_taken >= self.max_steps:
                 raise IntegrationError(self._work_limit_message(h, t))
+            if time.monotonic() > self._deadline:
+                raise StepTimeout(self._time_limit_message(h, t))
             n_taken += 1
             last = t + dt >= t_end - 1e-12 * max(1.0, abs(t_end))
             step = t_end - t if last else dt
@@ -502,8 +531,11 @@ class PlantSimulator:
         ValueError
             ``h`` not positive and finite, or an input not finite.
         IntegrationError
-            The integrator failed or produced a non-finite state; the state is
-            unchanged, so the caller keeps everything up to the failure.
+            The integrator failed or produced a non-finite state, or needed more than
+            ``max_steps`` steps; the state is unchanged, so the caller keeps everything up
+            to the failure.
+        StepTimeout
+            The step took more than ``max_step_wall_time`` seconds; the state is unchanged.
         """
         if not (np.isfinite(h) and h > 0):
             raise ValueError(f"step size h = {h!r} must be > 0 and finite")
@@ -520,7 +552,11 @@ class PlantSimulator:
         itf = u.interface if u.interface is not None and u.interface.active() else None
         if itf is not None and previous is not None:
             u = PlantInputs(u.tau, u.M, u.F_tip, itf.continued_from(previous, self.t, h))
-        self._integrate(h, u)
+        self._deadline = time.monotonic() + self.max_step_wall_time
+        try:
+            self._integrate(h, u)
+        finally:
+            self._deadline = math.inf
         self.anchor_path = u.interface if itf is not None else None
 
     def _integrate(self, h: float, u: PlantInputs) -> None:
@@ -536,18 +572,20 @@ class PlantSimulator:
             if self.method == "BDF5":
                 status, y_new, t_stop = _compiled.bdf5_advance(
                     self.t, float(h), self.y, self._history, self.rtol, self.atol, self._md, self._u_data,
-                    self.stats, self.max_steps)
+                    self.stats, self.max_steps, self.max_step_wall_time)
                 dt = float(self._history[2]) if status == _compiled.OK else self._first_step
             elif self.method == "DOPRI5":
                 status, y_new, dt, t_stop = _compiled.dopri5_advance(
                     self.t, float(h), self.y, self._first_step or 0.0, self.rtol, self.atol, self._md, self._u_data,
-                    self.stats, self.max_steps)
+                    self.stats, self.max_steps, self.max_step_wall_time)
             else:
                 status, y_new, dt, t_stop = _compiled.radau5_advance(
                     self.t, float(h), self.y, self._first_step or 0.0, self.rtol, self.atol, self._md, self._u_data,
-                    self.stats, self.max_steps)
+                    self.stats, self.max_steps, self.max_step_wall_time)
             if status == _compiled.WORK_LIMIT:
                 raise IntegrationError(self._work_limit_message(h, t_stop))
+            if status == _compiled.TIME_LIMIT:
+                raise StepTimeout(self._time_limit_message(h, t_stop))
             if status != _compiled.OK:
                 why = {_compiled.STEP_UNDERFLOW: f"{self.method} step size underflow at t = {t_stop:.9g} s",
                        _compiled.NOT_POSITIVE_DEFINITE: f"mass matrix not positive definite at t = {t_stop:.9g} s",
@@ -582,6 +620,8 @@ class PlantSimulator:
                 while solver.status == "running":
                     if n_taken >= self.max_steps:
                         raise IntegrationError(self._work_limit_message(h, solver.t))
+                    if time.monotonic() > self._deadline:
+                        raise StepTimeout(self._time_limit_message(h, solver.t))
                     t_prev = solver.t
                     n_taken += 1
                     message = solver.step()
@@ -598,6 +638,11 @@ class PlantSimulator:
             self._first_step = float(solver.t - t_prev)
         self.y = y_new
         self.t = self.t + h
+
+    def _time_limit_message(self, h: float, t_reached: float) -> str:
+        return (f"integration from t = {self.t:.9g} s over h = {h:g} s stopped at t = {t_reached:.9g} s: "
+                f"it took more than max_step_wall_time = {self.max_step_wall_time:g} s of computing (a smaller "
+                f"communication step, or a larger max_step_wall_time)")
 
     def _work_limit_message(self, h: float, t_reached: float) -> str:
         return (f"integration from t = {self.t:.9g} s over h = {h:g} s stopped at t = {t_reached:.9g} s: "

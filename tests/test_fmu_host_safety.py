@@ -226,3 +226,129 @@ def test_a_step_that_ends_at_no_finite_time_after_its_start_is_refused(four_fmus
         assert far["last"][1] != float("inf"), far
     none = r["step of no length"]["result"]
     assert none["step"] == 3 and none["then"] == 0, none
+
+
+def _plant(four_fmus, version):
+    from harness.engine.fmu_instance import FMUInstance
+
+    d = four_fmus[(version, "plant")]
+    return FMUInstance(d, name=f"plant{version}", unzip_dir=d)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_max_steps_and_the_step_wall_time_are_bounded(four_fmus, version):
+    from harness.engine.fmu_instance import FMUError
+
+    for values, texts in (({"max_steps": 2 ** 31 - 1}, ("max_steps = 2147483647", "from 1 to 10000000")),
+                          ({"max_steps": 0}, ("max_steps = 0",)),
+                          ({"max_step_wall_time": 0.0}, ("max_step_wall_time = 0.0", "must be > 0 s"))):
+        with _plant(four_fmus, version) as fmu:
+            with pytest.raises(FMUError) as err:
+                fmu.initialize(values)
+            assert err.value.status == "error", err.value
+            for text in texts:
+                assert text in str(err.value), err.value
+
+
+@pytest.mark.parametrize("version, integrator", [(2, "DOPRI5"), (2, "RADAU5"), (2, "LSODA"), (3, "BDF5")])
+def test_a_step_that_computes_too_long_is_discarded_with_the_state_kept(four_fmus, version, integrator):
+    """max_steps at its bound (ten million) does not stop a step of 1e6 s: max_step_wall_time
+    does, in compiled loops (DOPRI5, RADAU5, BDF5: numba kernels) as in scipy's (LSODA)."""
+    import time
+
+    import numpy as np
+
+    from harness.engine.fmu_instance import FMUError
+
+    with _plant(four_fmus, version) as fmu:
+        fmu.initialize({"phi0[1,1]": 0.02, "integrator": integrator, "max_steps": 10_000_000,
+                        "max_step_wall_time": 0.5})
+        fmu.do_step(1e-3)  # (the kernels are loaded: the budget measures computing only)
+        names = ["phi[1,1]", "dphi[2,3]", "E_kin", "W_in"]
+        before = fmu.get(names)
+        t0 = time.perf_counter()
+        with pytest.raises(FMUError) as err:
+            fmu.do_step(1e6)
+        took = time.perf_counter() - t0
+        assert err.value.status == "discard", err.value
+        assert "max_step_wall_time = 0.5 s" in str(err.value), err.value
+        assert took < 0.5 + 5.0, took  # the budget, and a loaded machine's slack
+        np.testing.assert_array_equal(fmu.get(names), before)
+        fmu.do_step(1e-3)  # the discarded step left the state as it was
+
+
+#: A Python host (``python -c ONE_PROCESS <fmu> ...``): each FMU through fmpy's simulate_fmu, which
+#: extracts it to a temporary folder and deletes that folder afterwards, in one process.
+ONE_PROCESS = textwrap.dedent('''
+    import json, sys
+    import fmpy
+    out = []
+    for path in sys.argv[1:]:
+        try:
+            r = fmpy.simulate_fmu(path, stop_time=0.005, step_size=1e-3, output_interval=1e-3, output=["E_kin"],
+                                  start_values={"phi0[1,1]": 0.02} if "fmi3" not in path else {"phi0": [0.02] + [0.0] * 7})
+            out.append(["ok", float(r["E_kin"][-1])])
+        except Exception as exc:
+            out.append(["failed", f"{type(exc).__name__}: {exc}"])
+    print(json.dumps(out))
+''')
+
+
+def _one_process(script, *args, env=None):
+    run = subprocess.run([sys.executable, "-c", script, *map(str, args)], capture_output=True, text=True,
+                         timeout=600, env=env)
+    assert run.returncode == 0, f"the host ended with {run.returncode}: {run.stderr[-3000:]}"
+    return json.loads(run.stdout.strip().splitlines()[-1]), run.stdout + run.stderr
+
+
+@pytest.mark.parametrize("order", [(2, 3), (3, 2)])
+def test_the_fmi2_and_fmi3_twins_run_one_after_the_other_in_one_process(system_2x4, fmi3_fuzz_targets, order):
+    """The first FMU's model code was imported from its folder, which fmpy deleted; the second
+    found no fmu_src.slaves._fmi3 there (ModuleNotFoundError, fmi3InstantiateCoSimulation failed)."""
+    fmus = {2: system_2x4["plant"], 3: fmi3_fuzz_targets["plant"][0].parent / "fmus" / "FlexibleArm_2x4_fmi3.fmu"}
+    results, text = _one_process(ONE_PROCESS, *(fmus[v] for v in order))
+    assert [r[0] for r in results] == ["ok", "ok"], text[-3000:]
+    assert results[0][1] == pytest.approx(results[1][1], rel=1e-9, abs=1e-15) and results[0][1] > 0, results
+
+
+#: A host (``python -c OWN_CODE <fmu> ...``) that initializes each FMU in one process and reads W_in.
+OWN_CODE = textwrap.dedent('''
+    import json, sys
+    from harness.engine.fmu_instance import FMUInstance
+    out = []
+    for k, path in enumerate(sys.argv[1:]):
+        with FMUInstance(path, name=f"p{k}") as fmu:
+            fmu.initialize({})
+            out.append(fmu.get(["W_in"])[0])
+    print(json.dumps(out))
+''')
+
+
+def test_each_fmu_runs_the_model_code_it_carries(plant_2x4, tmp_path):
+    """Two plants built from different model code (the second adds 12345 J to its output W_in,
+    as another flexarm version might differ) each run their own, whichever is instantiated first."""
+    import os
+    import shutil
+    from pathlib import Path
+
+    import fmu_src
+
+    src = tmp_path / "src"
+    shutil.copytree(Path(fmu_src.__file__).parent, src / "fmu_src", ignore=shutil.ignore_patterns("__pycache__"))
+    slave = src / "fmu_src" / "slaves" / "flexible_arm.py"
+    text = slave.read_text()
+    anchor = "        for name, value in ledger.items():\n            v(name)[...] = value\n"
+    assert anchor in text
+    slave.write_text(text.replace(anchor, anchor + '        v("W_in")[...] += 12345.0  # the marker\n'))
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(src), str(root)])}
+    build = subprocess.run([sys.executable, "-c", "import sys; from harness.build import build_plant; "
+                            "import fmu_src; assert fmu_src.__file__.startswith(sys.argv[2]), fmu_src.__file__; "
+                            "build_plant(2, 4, 'paper', sys.argv[1])", str(tmp_path / "marked"), str(src)],
+                           capture_output=True, text=True, timeout=600, env=env, cwd=str(tmp_path))
+    assert build.returncode == 0, build.stderr[-3000:]
+    marked = tmp_path / "marked" / "FlexibleArm_2x4.fmu"
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    for order, expected in (((plant_2x4, marked), [0.0, 12345.0]), ((marked, plant_2x4), [12345.0, 0.0])):
+        got, text = _one_process(OWN_CODE, *order, env=env)
+        assert got == expected, (order, got, text[-2000:])

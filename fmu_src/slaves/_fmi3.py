@@ -27,7 +27,7 @@ from pythonfmu3 import Fmi3Causality, Fmi3Slave, Fmi3Variability, Float64, Int32
 from pythonfmu3.unit import Unit
 from pythonfmu3.variables import Dimension
 
-from fmu_src.slaves._fmi import UNITS, Status, _never_raises, _none, _reported, _values
+from ._fmi import UNITS, Status, _never_raises, _none, _reported, _values
 
 
 def _reports_values(method):

@@ -22,11 +22,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmu_src.controller import EnergyController
-from fmu_src.model import ArmModel
-from fmu_src.parameters import LINK_PARAMETERS, ArmParameters, ParameterError
-from fmu_src.slaves._fmi import DefaultExperiment, ModelSlave
-from fmu_src.trajectory import TRAJECTORIES, Trajectory
+from ..controller import EnergyController
+from ..model import ArmModel
+from ..parameters import LINK_PARAMETERS, ArmParameters, ParameterError
+from ._fmi import DefaultExperiment, ModelSlave
+from ..trajectory import TRAJECTORIES, Trajectory
 
 #: Outputs: name -> (unit, description, per).
 CONTROLLER_OUTPUTS = {
@@ -169,6 +169,6 @@ def __getattr__(name):
     # The FMI 2.0 slave class (pythonfmu), made on first use: an FMI 3.0 FMU imports this module
     # without pythonfmu. Built FMUs name their adapter themselves (harness/build.py).
     if name == "EnergyControllerSlave":
-        from fmu_src.slaves._fmi2 import fmi2_slave
+        from ._fmi2 import fmi2_slave
         return fmi2_slave(EnergyControllerModel)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmu_src.compiled import bdf_carry_problem
-from fmu_src.parameters import LINK_PARAMETERS, SCALAR_PARAMETERS, ArmParameters
-from fmu_src.plant import DEFAULT_MAX_STEPS, METHODS, InterfaceSprings, PlantInputs, PlantSimulator
-from fmu_src.slaves._fmi import DefaultExperiment, ModelSlave
+from ..compiled import bdf_carry_problem
+from ..parameters import LINK_PARAMETERS, SCALAR_PARAMETERS, ArmParameters
+from ..plant import (DEFAULT_MAX_STEP_WALL_TIME, DEFAULT_MAX_STEPS, MAX_STEPS_LIMIT, METHODS,
+                           InterfaceSprings, PlantInputs, PlantSimulator)
+from ._fmi import DefaultExperiment, ModelSlave
 
 #: Outputs: name -> (unit, description, per) with per "link", "spring" or "scalar".
 PLANT_OUTPUTS = {
@@ -91,8 +92,12 @@ class FlexibleArmModel(ModelSlave):
                             f"step integrator, one of {', '.join(METHODS)} (auto: DOPRI5 or BDF5, by the chain's "
                             "stiffness and the tolerance; see fmu_src.plant.METHODS)")
         self.declare_integer("max_steps", DEFAULT_MAX_STEPS,
-                             "most integrator steps in one fmi2DoStep; a step that needs more is "
-                             "discarded (fmi2Discard) with the state unchanged")
+                             f"most integrator steps (accepted and rejected) in one doStep, 1 to {MAX_STEPS_LIMIT}; "
+                             "a step that needs more is discarded (fmi2Discard / fmi3Discard) with the state "
+                             "unchanged")
+        self.declare("max_step_wall_time", "parameter", DEFAULT_MAX_STEP_WALL_TIME, "s",
+                     "most wall-clock time one doStep may compute, > 0 and finite; a step still running then is "
+                     "discarded (fmi2Discard / fmi3Discard) with the state unchanged")
         self.declare("tau", "input", 0.0, "N.m", "joint torque, works on theta_i", link)
         self.declare("M", "input", 0.0, "N.m", "lumped moment, works on phi_ij", spring)
         self.declare("F_tip_x", "input", 0.0, "N", "dead tip force on the last link, X0 component")
@@ -134,7 +139,8 @@ class FlexibleArmModel(ModelSlave):
             raise ValueError(f"invalid parameter integrator = {self.integrator!r}: "
                              f"must be one of {', '.join(METHODS)}")
         self.plant = PlantSimulator(params, rtol=rtol, atol=rtol * 1e-2, method=self.integrator,
-                                    max_steps=self.max_steps)
+                                    max_steps=self.max_steps,
+                                    max_step_wall_time=float(v("max_step_wall_time")[()]))
         self.plant.reset(v("theta0"), v("dtheta0"), v("phi0"), v("dphi0"), t0=self.start_time)
         self.failed_message = None
         self._publish()
@@ -256,6 +262,6 @@ def __getattr__(name):
     # The FMI 2.0 slave class (pythonfmu), made on first use: an FMI 3.0 FMU imports this module
     # without pythonfmu. Built FMUs name their adapter themselves (harness/build.py).
     if name == "FlexibleArmSlave":
-        from fmu_src.slaves._fmi2 import fmi2_slave
+        from ._fmi2 import fmi2_slave
         return fmi2_slave(FlexibleArmModel)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
