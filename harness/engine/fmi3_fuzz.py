@@ -436,8 +436,10 @@ def campaign(fmus: dict, seeds, workers: int = 2, n_ops: int = 60, timeout: floa
     after each sequence."""
     import threading
 
-    jobs = [(name, seed, d, other, sequence(seed, _variables(Path(d)), n_ops, misuse))
-            for name, (d, other) in fmus.items() for seed in seeds]
+    variables = {name: _variables(Path(d)) for name, (d, _) in fmus.items()}
+    # seed by seed, every FMU in turn: a campaign stopped early has tried each FMU as often
+    jobs = [(name, seed, d, other, sequence(seed, variables[name], n_ops, misuse))
+            for seed in seeds for name, (d, other) in fmus.items()]
     counts = {name: {o: 0 for o in OUTCOMES} for name in fmus}
     failures, calls = [], 0
     t0 = time.perf_counter()

@@ -614,11 +614,10 @@ def campaign(fmus: dict, seeds, workers: int = 2, n_ops: int = 60, timeout: floa
     """Fuzz each FMU of ``fmus`` (``{name: (extracted folder, another FMU's extracted folder)}``)
     with every seed. Returns ``{"counts": {fmu: {outcome: n}}, "failures": [...], "calls": n,
     "seconds": wall time}``; ``on_result(fmu, seed, outcome)`` is called after each sequence."""
-    jobs = []
-    for name, (d, other) in fmus.items():
-        variables = _variables(Path(d))
-        for seed in seeds:
-            jobs.append((name, seed, d, other, sequence(seed, variables, n_ops)))
+    variables = {name: _variables(Path(d)) for name, (d, _) in fmus.items()}
+    # seed by seed, every FMU in turn: a campaign stopped early has tried each FMU as often
+    jobs = [(name, seed, d, other, sequence(seed, variables[name], n_ops))
+            for seed in seeds for name, (d, other) in fmus.items()]
     counts = {name: {o: 0 for o in OUTCOMES} for name in fmus}
     failures, calls = [], 0
     t0 = time.perf_counter()
