@@ -498,9 +498,11 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 #define FAIL(...) do { early_log(functions, name, __VA_ARGS__); if (renamed) free(name); return NULL; } while (0)
     if (fmuType != fmi2CoSimulation)
         FAIL("fmi2Instantiate: this FMU supports co-simulation only (fmuType = %d)", (int)fmuType);
-    if (!fmuGUID || !flx_utf8_ok(fmuGUID, MAX_TEXT))
+    if (!fmuGUID) FAIL("fmi2Instantiate: fmuGUID is NULL");
+    if (!flx_utf8_ok(fmuGUID, MAX_TEXT))
         FAIL("fmi2Instantiate: fmuGUID '%s' is not UTF-8 text", flx_escape(fmuGUID, shown, sizeof shown));
-    if (!fmuResourceLocation || !flx_utf8_ok(fmuResourceLocation, MAX_TEXT))
+    if (!fmuResourceLocation) FAIL("fmi2Instantiate: fmuResourceLocation is NULL");
+    if (!flx_utf8_ok(fmuResourceLocation, MAX_TEXT))
         FAIL("fmi2Instantiate: fmuResourceLocation '%s' is not UTF-8 text",
              flx_escape(fmuResourceLocation, shown, sizeof shown));
     resources = flx_resources_path(fmuResourceLocation, 0);

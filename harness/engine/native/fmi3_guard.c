@@ -396,7 +396,11 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fm
         log_to(logMessage, instanceEnvironment, fmi3Error, "%s: instanceName is empty", fn);
         return NULL;
     }
-    if (!instantiationToken || !flx_utf8_ok(instantiationToken, MAX_TEXT)) {
+    if (!instantiationToken) {
+        log_to(logMessage, instanceEnvironment, fmi3Error, "%s: instantiationToken is NULL", fn);
+        return NULL;
+    }
+    if (!flx_utf8_ok(instantiationToken, MAX_TEXT)) {
         log_to(logMessage, instanceEnvironment, fmi3Error, "%s: instantiationToken '%s' is not UTF-8 text", fn,
                flx_escape(instantiationToken, shown, sizeof shown));
         return NULL;
@@ -411,7 +415,7 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fm
                "(nRequiredIntermediateVariables = %zu)", fn, nRequiredIntermediateVariables);
         return NULL;
     }
-    if (!resourcePath || !flx_utf8_ok(resourcePath, MAX_TEXT)) {
+    if (resourcePath && !flx_utf8_ok(resourcePath, MAX_TEXT)) { /* (NULL: no local folder, below) */
         log_to(logMessage, instanceEnvironment, fmi3Error, "%s: resourcePath '%s' is not UTF-8 text", fn,
                flx_escape(resourcePath, shown, sizeof shown));
         return NULL;
