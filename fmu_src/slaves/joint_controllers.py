@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmu_src import joint_control as _laws
-from fmu_src.parameters import LINK_PARAMETERS, SCALAR_PARAMETERS, ArmParameters, ParameterError
-from fmu_src.slaves._fmi import DefaultExperiment, ModelSlave
-from fmu_src.slaves.energy_controller import CONTROLLER_OUTPUTS
-from fmu_src.trajectory import TRAJECTORIES, Trajectory
+from .. import joint_control as _laws
+from ..parameters import LINK_PARAMETERS, SCALAR_PARAMETERS, ArmParameters, ParameterError
+from ._fmi import DefaultExperiment, ModelSlave
+from .energy_controller import CONTROLLER_OUTPUTS
+from ..trajectory import TRAJECTORIES, Trajectory
 
 #: The nominal-model parameters each law reads (the rest of ArmParameters keeps its default).
 NOMINAL = {"JointPD": (), "ComputedTorque": ("m_link", "m_hub", "J_hub", "m_payload", "J_payload", "gravity"),
@@ -192,6 +192,6 @@ def __getattr__(name):
     # The FMI 2.0 slave classes, made on first use (an FMI 3.0 FMU imports this module without pythonfmu).
     for model in ("JointPD", "ComputedTorque", "CompositeControl"):
         if name == model + "Slave":
-            from fmu_src.slaves._fmi2 import fmi2_slave
+            from ._fmi2 import fmi2_slave
             return fmi2_slave(globals()[model + "Model"])
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
