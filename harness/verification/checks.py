@@ -14,9 +14,24 @@ import numpy as np
 STORED = ("E_kin", "E_el", "E_fric", "E_grav")
 
 
+#: How a check's value is compared with its limit: ``"<="`` (value <= limit), ``">="``
+#: (value >= limit), ``"within"`` (|value| <= limit), ``"n/a"`` (there was nothing to measure:
+#: not applicable, reported as such and never as passed).
+RELATIONS = ("<=", ">=", "within", "n/a")
+#: What a check compares with: ``"independent"`` (a reference written without the model: closed
+#: forms, the exact elastica, another engine, the paper's law or results), ``"consistency"``
+#: (the code against itself: its own ledgers, its own monolithic reference, a property every
+#: internally consistent law has), ``"data"`` (stored data, no model involved).
+KINDS = ("independent", "consistency", "data")
+
+
 @dataclass
 class Check:
-    """One verdict: the contract's ``{"name", "passed", "value", "limit", "unit", "detail"}``."""
+    """One verdict: the contract's ``{"name", "passed", "value", "limit", "unit", "detail"}`` plus
+    ``relation`` (one of :data:`RELATIONS`) and ``kind`` (one of :data:`KINDS`).
+
+    A check with ``relation = "n/a"`` had nothing to measure: its ``passed`` is None in
+    :meth:`to_dict` (``null`` in JSON), which counts as neither passed nor failed."""
 
     name: str
     passed: bool
@@ -24,13 +39,37 @@ class Check:
     limit: float
     unit: str
     detail: str
+    relation: str
+    kind: str
+
+    def __post_init__(self):
+        if self.relation not in RELATIONS:
+            raise ValueError(f"invalid relation = {self.relation!r} of check {self.name!r}: one of {RELATIONS}")
+        if self.kind not in KINDS:
+            raise ValueError(f"invalid kind = {self.kind!r} of check {self.name!r}: one of {KINDS}")
+        if self.relation == "n/a":
+            self.passed = None
+
+    @property
+    def applicable(self) -> bool:
+        return self.relation != "n/a"
+
+    @property
+    def failed(self) -> bool:
+        """Applicable and not passed (an n/a check never fails, and never passes)."""
+        return self.applicable and not self.passed
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d["passed"] = bool(d["passed"])
+        d["passed"] = None if not self.applicable else bool(d["passed"])
         d["value"] = float(d["value"])
         d["limit"] = float(d["limit"])
         return d
+
+
+def not_applicable(name: str, kind: str, unit: str, detail: str, limit: float = float("nan")) -> Check:
+    """A check that had nothing to measure (``relation = "n/a"``, ``passed`` None)."""
+    return Check(name, None, float("nan"), limit, unit, detail, "n/a", kind)
 
 
 def _field(result, name, prefix):
@@ -61,8 +100,8 @@ def check_energy_conservation(result, limit: float = 1e-7, prefix: str = "",
     """Max relative drift ``|E(t) - E(0)| / E(0)`` of a run with no damping, friction or input."""
     E = stored_energy(result, prefix)
     drift = float(np.max(np.abs(E - E[0])) / abs(E[0])) if E[0] != 0 else float("inf")
-    return Check(name, bool(drift <= limit), drift, limit, "1",
-                 f"E(0) = {E[0]:.6g} J over {result['time'][-1]:.3g} s")
+    return Check(name, bool(drift <= limit), drift, limit, "relative to E(0)",
+                 f"E(0) = {E[0]:.6g} J over {result['time'][-1]:.3g} s", "<=", "consistency")
 
 
 def check_energy_balance(result, limit: float = 1e-6, prefix: str = "",
@@ -72,39 +111,47 @@ def check_energy_balance(result, limit: float = 1e-6, prefix: str = "",
     scale = energy_throughput(result, prefix)
     value = float(np.max(np.abs(r)) / scale) if scale > 0 else float("inf")
     k = int(np.argmax(np.abs(r)))
-    return Check(name, bool(value <= limit), value, limit, "1",
-                 f"max |residual| {abs(r[k]):.3g} J at t = {result['time'][k]:.4g} s; throughput {scale:.4g} J")
+    return Check(name, bool(value <= limit), value, limit, "relative to the energy throughput",
+                 f"max |residual| {abs(r[k]):.3g} J at t = {result['time'][k]:.4g} s; throughput {scale:.4g} J",
+                 "<=", "consistency")
 
 
 def _relative_margin(result, margin, reference, tol):
     """``min_{t > 0} margin / reference`` over the rows where ``reference`` (the energy dissipated
     or released so far) is above 100 ``tol``: at t = 0 both are 0 by construction, and just after
-    it their ratio is round-off. Returns ``(value, row)``; (0, last row) if there is no such row."""
+    it their ratio is round-off. Returns ``(value, row)``, or ``(None, last row)`` if there is no
+    such row: nothing was dissipated, so there is nothing to measure (the caller reports the
+    check as not applicable)."""
     t = np.asarray(result["time"], float)
     rows = np.flatnonzero((t > t[0]) & (np.abs(reference) > 100 * tol))
     if rows.size == 0:
-        return 0.0, t.size - 1
+        return None, t.size - 1
     ratio = margin[rows] / np.abs(reference[rows])
     k = int(np.argmin(ratio))
     return float(ratio[k]), int(rows[k])
 
 
-def check_passivity(result, prefix: str = "", rel_tol: float = 1e-6,
-                    name: str = "plant passivity") -> Check:
-    """Supplied work never below the change of stored energy, relative to what was dissipated:
-    ``min_{t > 0} (W_in - (E - E(0))) / (W_damp + W_fric)``.
+def check_dissipation_sign(result, prefix: str = "", rel_tol: float = 1e-9,
+                           name: str = "plant: dissipated energy never decreases") -> Check:
+    """The structure's and the friction's dissipated energies ``W_damp`` and ``W_fric`` never
+    decrease: the Rayleigh damper and the friction joint only take energy out.
 
-    The margin is the dissipated energy (the ratio is 1 for an exact ledger); a plant that
-    created energy would take it below 0, which fails (``rel_tol`` allowed, and ``rel_tol`` of
-    the throughput for the integration's round-off)."""
-    E = stored_energy(result, prefix)
-    margin = _field(result, "W_in", prefix) - (E - E[0])
-    dissipated = _field(result, "W_damp", prefix) + _field(result, "W_fric", prefix)
-    tol = rel_tol * energy_throughput(result, prefix)
-    value, k = _relative_margin(result, margin, dissipated, tol)
-    return Check(name, bool(np.min(margin) >= -tol and value >= -rel_tol), value, -rel_tol, "1",
-                 f"margin / dissipated, minimum at t = {result['time'][k]:.4g} s; final margin {margin[-1]:.6g} J, "
-                 f"dissipated {dissipated[-1]:.6g} J")
+    Unlike the ledger (:func:`check_energy_balance`), which a negative damper closes as well as a
+    positive one, this fails on a dissipation with the wrong sign however consistently it is
+    booked. The value is the largest decrease of either over one output interval relative to the
+    final dissipated energy (``rel_tol`` of it allowed for the integrator's round-off); not
+    applicable if nothing was dissipated."""
+    W = {k: _field(result, k, prefix) for k in ("W_damp", "W_fric")}
+    total = float(abs(W["W_damp"][-1]) + abs(W["W_fric"][-1]))
+    if total <= 0.0:
+        return not_applicable(name, "consistency", "relative to the dissipated energy",
+                              "nothing was dissipated (W_damp = W_fric = 0)", rel_tol)
+    drops = {k: float(max(0.0, -np.min(np.diff(w)))) if w.size > 1 else 0.0 for k, w in W.items()}
+    value = max(drops.values()) / total
+    return Check(name, bool(value <= rel_tol and W["W_damp"][-1] >= 0 and W["W_fric"][-1] >= 0), value, rel_tol,
+                 "relative to the dissipated energy",
+                 f"W_damp {W['W_damp'][-1]:.6g} J, W_fric {W['W_fric'][-1]:.6g} J at the end; largest decrease "
+                 f"over one interval: W_damp {drops['W_damp']:.3g} J, W_fric {drops['W_fric']:.3g} J", "<=", "consistency")
 
 
 def observed_orders(n_segments, errors) -> np.ndarray:
@@ -136,9 +183,9 @@ def check_order(n_segments, errors, min_order: float, name: str, last: int = 2) 
     """The observed order over the ``last`` finest refinements is at least ``min_order``."""
     orders = observed_orders(n_segments, errors)
     value = float(np.min(orders[-last:]))
-    return Check(name, bool(value >= min_order), value, min_order, "1",
+    return Check(name, bool(value >= min_order), value, min_order, "order (error ~ N^-p)",
                  "orders " + ", ".join(f"{o:.3f}" for o in orders) + " for N = "
-                 + ", ".join(str(int(n)) for n in n_segments))
+                 + ", ".join(str(int(n)) for n in n_segments), ">=", "independent")
 
 
 # ------------------------------------------------------------------ the closed loop
@@ -216,8 +263,8 @@ def check_system_balance(result, limit: float = 1e-6, name: str = "closed loop: 
     r = coupling_energy(result)
     scale = interface_throughput(result) + abs(_field(result, "W_damp", "plant.")[-1])
     value = float(np.max(np.abs(r)) / scale) if scale > 0 else float("inf")
-    return Check(name, bool(value <= limit), value, limit, "1",
-                 f"max |W_in - W_ctrl| {np.max(np.abs(r)):.3g} J; throughput {scale:.4g} J")
+    return Check(name, bool(value <= limit), value, limit, "relative to the interface throughput",
+                 f"max |W_in - W_ctrl| {np.max(np.abs(r)):.3g} J; throughput {scale:.4g} J", "<=", "consistency")
 
 
 def passivity_observer(result, Kc=None) -> np.ndarray:
@@ -247,10 +294,14 @@ def check_cosim_passivity(result, rel_tol: float = 1e-6, Kc=None,
     dissipated = po + created
     tol = rel_tol * interface_throughput(result)
     value, k = _relative_margin(result, po, dissipated, tol)
-    return Check(name, bool(np.min(po) >= -tol and value >= -rel_tol), value, -rel_tol, "1",
-                 f"observer / dissipated, minimum at t = {result['time'][k]:.4g} s; observer min "
-                 f"{np.min(po):.3g} J, final {po[-1]:.4g} J (dissipated {dissipated[-1]:.4g} J, created by the "
-                 f"coupling {created[-1]:.4g} J)")
+    detail = (f"observer min {np.min(po):.3g} J, final {po[-1]:.4g} J (dissipated {dissipated[-1]:.4g} J, created "
+              f"by the coupling {created[-1]:.4g} J)")
+    if value is None:
+        return not_applicable(name, "consistency", "relative to the dissipated energy",
+                              "nothing dissipated above the round-off: " + detail, -rel_tol)
+    return Check(name, bool(np.min(po) >= -tol and value >= -rel_tol), value, -rel_tol,
+                 "relative to the dissipated energy",
+                 f"observer / dissipated, minimum at t = {result['time'][k]:.4g} s; " + detail, ">=", "consistency")
 
 
 def check_controller_passivity(result, rel_tol: float = 1e-6,
@@ -266,11 +317,18 @@ def check_controller_passivity(result, rel_tol: float = 1e-6,
     margin = released - _field(result, "W_in", "plant.")
     tol = rel_tol * max(float(np.max(U)), 1e-300)
     value, k = _relative_margin(result, margin, released, tol)
+    detail = (f"U_c(0) = {U[0]:.4g} J; final margin {margin[-1]:.4g} J = W_cdamp "
+              f"{_field(result, 'W_cdamp', 'controller.')[-1]:.4g} J"
+              + ("" if np.all(W_ref == 0.0) else "; the reference is not frozen (W_ref != 0)"))
+    if value is None:
+        if not np.all(W_ref == 0.0):
+            return Check(name, False, float("nan"), -rel_tol, "relative to the released energy", detail, ">=",
+                         "consistency")
+        return not_applicable(name, "consistency", "relative to the released energy",
+                              "the virtual spring released nothing above the round-off: " + detail, -rel_tol)
     ok = bool(np.all(W_ref == 0.0) and np.min(margin) >= -tol and value >= -rel_tol)
-    return Check(name, ok, value, -rel_tol, "1",
-                 f"margin / released, minimum at t = {result['time'][k]:.4g} s; U_c(0) = {U[0]:.4g} J; final margin {margin[-1]:.4g} J "
-                 f"= W_cdamp {_field(result, 'W_cdamp', 'controller.')[-1]:.4g} J"
-                 + ("" if np.all(W_ref == 0.0) else "; the reference is not frozen (W_ref != 0)"))
+    return Check(name, ok, value, -rel_tol, "relative to the released energy",
+                 f"margin / released, minimum at t = {result['time'][k]:.4g} s; " + detail, ">=", "consistency")
 
 
 def check_positive_real(frequencies, G, rel_tol: float = 1e-9, name: str = "plant: positive real") -> Check:
@@ -285,6 +343,6 @@ def check_positive_real(frequencies, G, rel_tol: float = 1e-9, name: str = "plan
     scale = float(np.max(np.abs(G)))
     value = float(np.min(lam) / scale)
     k = int(np.argmin(lam))
-    return Check(name, bool(value >= -rel_tol), value, -rel_tol, "1",
+    return Check(name, bool(value >= -rel_tol), value, -rel_tol, "relative to max |G|",
                  f"{len(frequencies)} frequencies {frequencies[0]:.3g}-{frequencies[-1]:.3g} rad/s; "
-                 f"minimum at {frequencies[k]:.4g} rad/s")
+                 f"minimum at {frequencies[k]:.4g} rad/s", ">=", "consistency")
