@@ -1,6 +1,6 @@
 """Mutation score: does the verification catch physics errors that keep the energy books balanced?
 
-    python benchmarks/mutation.py [--only NAME ...] [--no-verify] [--timeout 1800]
+    python benchmarks/mutation.py [--only NAME ...] [--no-verify | --no-tests] [--timeout 1800]
 
 Each mutation changes the physics in a copy of the project's tracked files (every copy of the law
 in question: the numpy model and the compiled kernels alike, so that no test comparing the two
@@ -8,7 +8,7 @@ catches it for free), checks that the copy is what gets imported (``fmu_src`` an
 loaded from the copy, which also goes into the FMUs the tests build), then runs the test suite,
 ``python -m pytest -q -x``, and ``flexarm verify --quick`` on it. Prints, per mutation, whether
 each caught it and the first test or the checks that failed. The unmutated copy runs first and
-must pass both. Exit code 1 if a mutation survives the test suite.
+must pass both. Exit code 1 if a mutation survives the test suite or verify.
 """
 from __future__ import annotations
 
@@ -79,6 +79,61 @@ MUTATIONS = {
          "ds = x * x * x * (140.0 + x * (-420.0 + x * (420.0 - 140.0 * x)))"),
         ("fmu_src/trajectory.py", "d2s = x ** 3 * (2520.0 + x * (-12600.0 + x * (22680.0 + x * (-17640.0 + x * 5040.0))))",
          "d2s = x ** 2 * (420.0 + x * (-1680.0 + x * (2100.0 - 840.0 * x)))")],
+    # ---- per-link parameters: link 2's value read from link 1 (every copy reads the one source)
+    "link 2's Rayleigh damping c read from link 1": [
+        ("fmu_src/parameters.py", "c = np.repeat(self.c[:, None], self.n_segments, axis=1)",
+         "c = np.repeat(np.full_like(self.c, self.c[0])[:, None], self.n_segments, axis=1)")],
+    "link 2's EI read from link 1": [
+        ("fmu_src/parameters.py", "b = np.repeat((self.EI / self.eta)[:, None], self.n_segments, axis=1)",
+         "b = np.repeat((self.EI[0] / self.eta)[:, None], self.n_segments, axis=1)")],
+    "link 2's m_link read from link 1": [
+        ("fmu_src/model.py", "mu[i * N:(i + 1) * N + 1] += p.m_link[i] / N * w", "mu[i * N:(i + 1) * N + 1] += p.m_link[0] / N * w")],
+    "hub 2's m_hub read from hub 1": [
+        ("fmu_src/model.py", "mu[i * N] += p.m_hub[i]", "mu[i * N] += p.m_hub[0]")],
+    "hub 2's J_hub read from hub 1": [
+        ("fmu_src/model.py", "Mc[np.arange(n), np.arange(n)] = p.J_hub", "Mc[np.arange(n), np.arange(n)] = p.J_hub[0]"),
+        ("fmu_src/compiled.py", "rot[h] = params.J_hub[i]", "rot[h] = params.J_hub[0]")],
+    # ---- the controller and the trajectory, the books balanced (U_c, the powers and the interface
+    # springs all take the changed gains; the monolithic reference shares them)
+    "control damper gain Cc x 1.1 (books balanced)": [
+        ("fmu_src/controller.py", 'self.Cc = self._check("Cc", Cc, n, strict=False)',
+         'self.Cc = 1.1 * self._check("Cc", Cc, n, strict=False)')],
+    "virtual stiffness Kc x 1.1 (books balanced)": [
+        ("fmu_src/controller.py", 'self.Kc = self._check("Kc", Kc, n, strict=True)',
+         'self.Kc = 1.1 * self._check("Kc", Kc, n, strict=True)')],
+    "link 2's Kc read from link 1 (books balanced)": [
+        ("fmu_src/controller.py", 'self.Kc = self._check("Kc", Kc, n, strict=True)',
+         'self.Kc = np.full(n, self._check("Kc", Kc, n, strict=True)[0])')],
+    "motion law's time scaled by 1.01": [
+        ("fmu_src/trajectory.py", "        self.theta_hold = th\n",
+         "        self.theta_hold = th\n        self.T_task = self.T_task / 1.01\n")],
+    # ---- friction levels, in every copy of eq. 12 (numpy, the scalar loop, the compiled right-hand
+    # side and its Jacobian)
+    "Coulomb level tau_C x 0.9": [
+        ("fmu_src/friction.py", "return tau_C + (tau_S - tau_C) * np.exp(-(dtheta / v_s) ** 2)",
+         "return 0.9 * tau_C + (tau_S - 0.9 * tau_C) * np.exp(-(dtheta / v_s) ** 2)"),
+        ("fmu_src/friction.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
+         "tau_L = 0.9 * tau_C[i] + (tau_S[i] - 0.9 * tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)"),
+        ("fmu_src/compiled.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
+         "tau_L = 0.9 * tau_C[i] + (tau_S[i] - 0.9 * tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)"),
+        ("fmu_src/compiled.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * e\n",
+         "tau_L = 0.9 * tau_C[i] + (tau_S[i] - 0.9 * tau_C[i]) * e\n"),
+        ("fmu_src/compiled.py", "dtau_L = (tau_S[i] - tau_C[i]) * e * (", "dtau_L = (tau_S[i] - 0.9 * tau_C[i]) * e * (")],
+    "static level tau_S x 1.1": [
+        ("fmu_src/friction.py", "return tau_C + (tau_S - tau_C) * np.exp(-(dtheta / v_s) ** 2)",
+         "return tau_C + (1.1 * tau_S - tau_C) * np.exp(-(dtheta / v_s) ** 2)"),
+        ("fmu_src/friction.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
+         "tau_L = tau_C[i] + (1.1 * tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)"),
+        ("fmu_src/compiled.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
+         "tau_L = tau_C[i] + (1.1 * tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)"),
+        ("fmu_src/compiled.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * e\n",
+         "tau_L = tau_C[i] + (1.1 * tau_S[i] - tau_C[i]) * e\n"),
+        ("fmu_src/compiled.py", "dtau_L = (tau_S[i] - tau_C[i]) * e * (", "dtau_L = (1.1 * tau_S[i] - tau_C[i]) * e * (")],
+    # ---- inertia placement
+    "hub mass placed at the first bar's end instead of the joint": [
+        ("fmu_src/model.py", "mu[i * N] += p.m_hub[i]", "mu[i * N + 1] += p.m_hub[i]")],
+    "payload mass placed one bar inboard of the tip": [
+        ("fmu_src/model.py", "mu[B] += p.m_payload", "mu[B - 1] += p.m_payload")],
 }
 
 
@@ -161,7 +216,7 @@ def run_verify(copy: Path, env, timeout: float) -> tuple[bool, list, float]:
         summary = json.loads((out / "summary.json").read_text())
     except (OSError, ValueError):
         return False, ["no summary.json (verify crashed)"], time.perf_counter() - t0
-    failed = [c["name"] for c in summary["checks"] if not c["passed"]]
+    failed = [c["name"] for c in summary["checks"] if c["passed"] is False]  # None: not applicable
     return summary["passed"], failed, time.perf_counter() - t0
 
 
@@ -169,6 +224,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", help="names (or parts of names) of the mutations to run")
     ap.add_argument("--no-verify", action="store_true", help="the test suite only")
+    ap.add_argument("--no-tests", action="store_true", help="flexarm verify --quick only")
     ap.add_argument("--timeout", type=float, default=1800.0, help="per run, s")
     ap.add_argument("--skip-baseline", action="store_true")
     ap.add_argument("--focused", action="store_true",
@@ -183,7 +239,7 @@ def main() -> int:
             mutate(copy, edits)
             env = env_for(copy)
             imported_from(copy, env)
-            t_ok, t_first, t_s = run_tests(copy, env, args.timeout)
+            t_ok, t_first, t_s = (True, "", 0.0) if args.no_tests else run_tests(copy, env, args.timeout)
             v_ok, v_failed, v_s = (True, [], 0.0) if args.no_verify else run_verify(copy, env, args.timeout)
             focused = run_focused(copy, env, args.timeout) if args.focused else None
         rows.append({"mutation": name, "tests_pass": t_ok, "first_failure": "" if t_ok else t_first,
@@ -192,26 +248,35 @@ def main() -> int:
         r = rows[-1]
         mark = lambda ok, baseline: ("passes" if ok else "FAILS") if baseline else ("not caught" if ok else "caught")  # noqa: E731
         base = not edits
-        print(f"{name}: tests {mark(t_ok, base)} ({t_s:.0f} s){'' if t_ok else ': ' + r['first_failure']}; "
+        print(("" if args.no_tests else f"{name}: tests {mark(t_ok, base)} ({t_s:.0f} s)"
+               f"{'' if t_ok else ': ' + r['first_failure']}; ") + (f"{name}: " if args.no_tests else "")
               + ("" if args.no_verify else f"verify --quick {mark(v_ok, base)} ({v_s:.0f} s)"
                  + ("" if v_ok else f": {len(v_failed)} checks: " + " | ".join(v_failed[:4])))
               + ("" if focused is None else f"; independent-reference tests failing: {', '.join(focused) or 'none'}"),
               flush=True)
     print()
-    print("| mutation | caught by `pytest -q -x` (first failing test) | caught by `flexarm verify --quick` (failed checks) |")
-    print("| --- | --- | --- |")
+    print("| mutation | caught by `pytest -q -x` (first failing test) | caught by `flexarm verify --quick` "
+          "(failed checks: the first) | verify s |")
+    print("| --- | --- | --- | --- |")
     survivors = 0
     for r in rows:
         if r["mutation"].startswith("(none"):
-            print(f"| {r['mutation']} | {'all pass' if r['tests_pass'] else 'FAILS: ' + r['first_failure']} | "
-                  f"{'all pass' if r['verify_pass'] else 'FAILS: ' + str(len(r['verify_failed']))} |")
+            print(f"| {r['mutation']} | {'not run' if args.no_tests else 'all pass' if r['tests_pass'] else 'FAILS: ' + r['first_failure']} | "
+                  f"{'all pass' if r['verify_pass'] else 'FAILS: ' + str(len(r['verify_failed']))} | {r['verify_s']:.0f} |")
             continue
-        survivors += r["tests_pass"]
-        print(f"| {r['mutation']} | {'NOT CAUGHT' if r['tests_pass'] else 'yes: ' + r['first_failure']} | "
-              + ("not run" if args.no_verify else ("no" if r["verify_pass"] else f"yes: {len(r['verify_failed'])}")) + " |")
-    print(f"\nmutation score (test suite): {len(rows) - survivors - (not args.skip_baseline)} of "
-          f"{len(rows) - (not args.skip_baseline)} caught")
-    return 1 if survivors else 0
+        survivors += r["tests_pass"] and not args.no_tests
+        vsurv = not args.no_verify and r["verify_pass"]
+        print(f"| {r['mutation']} | {'not run' if args.no_tests else 'NOT CAUGHT' if r['tests_pass'] else 'yes: ' + r['first_failure']} | "
+              + ("not run" if args.no_verify else ("NOT CAUGHT" if vsurv else
+                                                  f"yes, {len(r['verify_failed'])}: {r['verify_failed'][0]}"))
+              + f" | {r['verify_s']:.0f} |")
+    mutants = [r for r in rows if not r["mutation"].startswith("(none")]
+    if not args.no_tests:
+        print(f"\nmutation score (test suite): {len(mutants) - survivors} of {len(mutants)} caught")
+    v_survivors = 0 if args.no_verify else sum(r["verify_pass"] for r in mutants)
+    if not args.no_verify:
+        print(f"mutation score (flexarm verify --quick): {len(mutants) - v_survivors} of {len(mutants)} caught")
+    return 1 if survivors or v_survivors else 0
 
 
 if __name__ == "__main__":

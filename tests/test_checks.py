@@ -27,11 +27,26 @@ def test_energy_balance_fails_on_a_leak():
     assert not ck.check_energy_balance(synthetic(leak=1e-4)).passed
 
 
-def test_passivity_fails_on_an_active_element():
-    good = ck.check_passivity(synthetic())
-    assert good.passed and good.value == pytest.approx(1.0, rel=1e-9)  # the margin is what was dissipated
-    bad = ck.check_passivity(synthetic(active=0.2))
-    assert not bad.passed and bad.value == pytest.approx(-1.0, rel=1e-9)  # (0.1 - 0.2) t / 0.1 t
+def test_dissipation_sign_fails_on_a_negative_damper_that_the_ledger_balances():
+    good = ck.check_dissipation_sign(synthetic())
+    assert good.passed and good.kind == "consistency" and good.relation == "<="
+    r = synthetic()
+    r["W_damp"] = -r["W_damp"]                   # a negative damper, booked consistently:
+    r["E_kin"] = 0.5 - r["W_damp"]
+    assert ck.check_energy_balance(r).passed     # the ledger closes
+    assert not ck.check_dissipation_sign(r).passed
+    none = synthetic()
+    none["W_damp"] = 0.0
+    na = ck.check_dissipation_sign(none)         # nothing dissipated: not applicable, never passed
+    assert na.relation == "n/a" and na.passed is None and not na.failed
+    assert na.to_dict()["passed"] is None
+
+
+def test_a_check_needs_a_known_relation_and_kind():
+    with pytest.raises(ValueError, match="relation"):
+        ck.Check("x", True, 1.0, 1.0, "m", "", "<", "independent")
+    with pytest.raises(ValueError, match="kind"):
+        ck.Check("x", True, 1.0, 1.0, "m", "", "<=", "self")
 
 
 def test_conservation_fails_on_drift():
@@ -56,7 +71,11 @@ def test_verify_quick_writes_report_and_summary(tmp_path):
     assert rc == (0 if summary["passed"] else 1)
     assert summary["passed"], [c for c in summary["checks"] if not c["passed"]]
     for c in summary["checks"]:
-        assert set(c) == {"name", "passed", "value", "limit", "unit", "detail"}
+        assert set(c) == {"name", "passed", "value", "limit", "unit", "detail", "relation", "kind"}
+        assert c["relation"] in ck.RELATIONS and c["kind"] in ck.KINDS and c["unit"] != "1", c
+        assert (c["passed"] is None) == (c["relation"] == "n/a"), c
+    kinds = {c["kind"] for c in summary["checks"]}
+    assert kinds == {"independent", "consistency", "data"}
     page = (tmp_path / "report.html").read_text()
     assert "data:image/png;base64," in page and "PASS" in page
 
@@ -98,6 +117,8 @@ def test_passivity_observer_fails_when_the_coupling_outruns_dissipation():
     assert not check.passed and check.value == pytest.approx(-0.2, rel=1e-6)
     good = ck.check_cosim_passivity(closed_loop(created=0.0, dissipated=0.05))
     assert good.passed and good.value == pytest.approx(1.0, rel=1e-9)  # nothing created: observer = dissipated
+    na = ck.check_cosim_passivity(closed_loop(created=0.0, dissipated=0.0))
+    assert na.relation == "n/a" and na.passed is None  # nothing dissipated: nothing to measure
 
 
 def test_controller_passivity_fails_on_an_active_controller_or_a_moving_reference():

@@ -39,10 +39,16 @@ def test_ramp_shows_stick_slip_and_stribeck():
     assert np.allclose(tf[stick], u[stick], atol=5e-3)
     # slip: past breakaway the joint accelerates away
     assert v[-1] > 0.5
-    # Stribeck: at breakaway friction reaches about tau_S, at speed it falls to about tau_C
+    # Stribeck: at breakaway friction reaches about tau_S, at speed it is eq. 12's limit torque,
+    # written here from the paper (tau_S = 0.2, tau_C = 0.1 N m, v_s = 0.1 rad/s), not from the code.
     assert np.max(tf) > 0.19
-    fast = v > 5 * 0.1
-    assert np.all(np.abs(tf[fast] - 0.1) < 0.01)
+    fast = v > 3 * 0.1
+    tau_L_paper = 0.1 + (0.2 - 0.1) * np.exp(-(v[fast] / 0.1) ** 2)
+    # The method's error there: the friction state follows tau_L with the time constant
+    # tau_L / (k_f |v|) <= 0.2 / (1e3 * 0.3) s, so it lags by that times |d tau_L/dt| (at most 3e-7 N m
+    # once v > 3 v_s on this ramp), plus the integrator's 1e-9 relative tolerance; 1e-6 N m is above
+    # both and 1e-4 of the 0.01 N m a 10 % error of tau_C makes.
+    assert np.max(np.abs(tf[fast] - tau_L_paper)) < 1e-6
     # dissipated energy never decreases
     assert np.all(np.diff(wf) >= -1e-15) and wf[-1] > 0
 

@@ -45,3 +45,41 @@ def test_fmu_and_mujoco_agree_under_gravity(fmu_dir):
 def test_there_is_no_mujoco_model_where_the_mapping_is_not_exact():
     with pytest.raises(ValueError, match="no exact MuJoCo model"):
         mc.mjcf(2, 4, "second-order")
+
+
+@pytest.mark.parametrize("case", ["damped", "inputs"])
+def test_fmu_and_mujoco_agree_with_parameters_that_differ_per_link(fmu_dir, case):
+    """c, EI, m_link, m_hub, J_hub different on each link: a parameter of one link read for the other
+    shows as a difference far above the limit."""
+    fmu = build_plant(2, 4, "paper", fmu_dir)
+    phi0 = 6e-4 * np.sin(np.arange(1, 9)).reshape(2, 4) if case == "damped" else None
+    r = mc.compare_with_fmu(fmu, 2, 4, "paper", stop_time=1.0, phi0=phi0, inputs=_inputs(2, 4) if case == "inputs" else None,
+                            **mc.PER_LINK)
+    assert not r["warnings"], r["warnings"]
+    for key in ("theta_error", "phi_error", "dtheta_error", "dphi_error"):
+        assert r[key] < LIMIT, (key, r[key])
+    # the same comparison with link 2's damping taken from link 1 in MuJoCo only is far off
+    if case == "damped":
+        wrong = dict(mc.PER_LINK, c=(0.15, 0.15))
+        mj = mc.simulate(mc.mjcf(2, 4, "paper", **wrong), 2, 4, np.zeros(2), phi0, 1.0, 1e-3)
+        diff = np.max(np.abs(mj["phi"] - r["mujoco"]["phi"])) / r["phi_amplitude"]
+        assert diff > 100 * LIMIT, diff
+
+
+def test_the_linearized_plant_has_the_poles_of_mujocos_chain():
+    """The plant's own right-hand side, linearized, against MuJoCo's mass matrix with the hinges'
+    springs and dampers, per-link parameters that differ: every oscillatory pole within 1e-7."""
+    from fmu_src.parameters import ArmParameters
+    from harness.verification.linear import linearize_code
+
+    theta0 = [0.4, -0.9]
+    p = ArmParameters(n_links=2, n_segments=4, k_f=0.0, **{k: list(v) for k, v in mc.PER_LINK.items()})
+    ours = np.linalg.eigvals(linearize_code(p, theta0=theta0)[0])
+    theirs = mc.linear_poles(2, 4, theta0, **mc.PER_LINK)
+    osc = [np.sort_complex(x[np.abs(x.imag) > 1e-6 * np.max(np.abs(x))]) for x in (ours, theirs)]
+    assert osc[0].size == osc[1].size == 16
+    assert np.max(np.abs(osc[0] - osc[1]) / np.abs(osc[1])) < 1e-7
+    # a 10 % heavier hub 2 in MuJoCo moves some pole far beyond that
+    heavier = mc.linear_poles(2, 4, theta0, **dict(mc.PER_LINK, J_hub=(0.1, 0.044)))
+    moved = np.sort_complex(heavier[np.abs(heavier.imag) > 1e-6 * np.max(np.abs(heavier))])
+    assert np.max(np.abs(moved - osc[1]) / np.abs(osc[1])) > 1e-4

@@ -89,10 +89,11 @@ def ledger_residual(result, prefix: str = "") -> np.ndarray:
 
 
 def energy_throughput(result, prefix: str = "") -> float:
-    """Scale of the energy that moved (J): ``max |W_in| + W_damp + W_fric + max |E - E(0)|``."""
+    """Scale of the energy that moved (J): ``max |W_in| + |W_damp| + |W_fric| + max |E - E(0)|``."""
     E = stored_energy(result, prefix)
-    return float(np.max(np.abs(_field(result, "W_in", prefix))) + _field(result, "W_damp", prefix)[-1]
-                 + _field(result, "W_fric", prefix)[-1] + np.max(np.abs(E - E[0])))
+    # |.| of the dissipated energies: a wrong-signed damper must not shrink the scale to nothing
+    return float(np.max(np.abs(_field(result, "W_in", prefix))) + abs(_field(result, "W_damp", prefix)[-1])
+                 + abs(_field(result, "W_fric", prefix)[-1]) + np.max(np.abs(E - E[0])))
 
 
 def check_energy_conservation(result, limit: float = 1e-7, prefix: str = "",

@@ -187,3 +187,33 @@ def write_reference_data(directory) -> Path:
     path = Path(directory) / "elastica_references.json"
     path.write_text(json.dumps(reference_tables(), indent=2) + "\n")
     return path
+
+
+def hencky_chain_tip_load(n_segments: int, L: float, EI: float, P: float) -> dict:
+    """The paper's bar chain (every spring ``b = EI/eta`` with moment ``b sin phi``, contract) clamped at
+    its root under a dead tip load ``P`` (N) along -y, solved as its own N equations (written here from
+    the statics, nothing of the model library): spring ``j`` carries the load's moment about its point,
+    ``b sin phi_j = -P sum_{k >= j} eta cos beta_k`` with ``beta_k = phi_1 + ... + phi_k``.
+
+    Returns ``{"deflection"`` (m, downward positive), ``"phi"`` (rad, (N,)), ``"linear_factor"``}: the
+    latter is the chain's deflection over the beam's in the linear limit, ``(1 + 1/N)(1 + 1/(2N))``
+    (``sum k^2`` over the bars against ``L^3 / 3``), the discretization's known error."""
+    from scipy.optimize import fsolve
+
+    N = int(n_segments)
+    eta = L / N
+    b = EI / eta
+    k = np.arange(N, 0, -1)                       # bars from spring j to the tip
+
+    def residual(phi):
+        beta = np.cumsum(phi)
+        lever = np.cumsum((eta * np.cos(beta))[::-1])[::-1]
+        return b * np.sin(phi) + P * lever
+
+    guess = -P * eta * k / b
+    phi, info, ok, msg = fsolve(residual, guess, xtol=1e-14, full_output=True)
+    if ok != 1 or np.max(np.abs(residual(phi))) > 1e-9 * b:
+        raise ValueError(f"hencky_chain_tip_load: no equilibrium found for P = {P!r} N ({msg})")
+    beta = np.cumsum(phi)
+    return {"deflection": float(-eta * np.sum(np.sin(beta))), "phi": phi,
+            "linear_factor": (1.0 + 1.0 / N) * (1.0 + 0.5 / N)}

@@ -135,20 +135,33 @@ def simulate(xml: str, n_links: int, n_segments: int, theta0, phi0, stop_time: f
     return out
 
 
+#: Per-link parameters that differ on every link (link 1, link 2), so that a parameter of one
+#: link read for the other shows: Rayleigh damping c (N m s), EI (N m^2), m_link (kg), m_hub
+#: (kg), J_hub (kg m^2). Link 1 keeps the paper's values.
+PER_LINK = {"c": (0.15, 0.05), "EI": (6.6667, 3.0), "m_link": (0.3924, 0.25), "m_hub": (1.0, 0.6),
+            "J_hub": (0.1, 0.04)}
+
+
 def compare_with_fmu(fmu, n_links: int, n_segments: int, discretization: str = "paper", stop_time: float = 1.0,
                      step: float = 1e-3, theta0=None, phi0=None, inputs=None, c=0.15, J_payload=0.005,
-                     gravity=0.0, timestep=1e-5) -> dict:
+                     gravity=0.0, timestep=1e-5, EI=6.6667, m_link=0.3924, m_hub=1.0, J_hub=0.1) -> dict:
     """The plant FMU and the MuJoCo chain of the same arm from the same start with the same held
     inputs: the largest difference of each of ``theta``, ``phi`` (and their rates) over the run,
-    relative to that signal's largest magnitude (its amplitude)."""
+    relative to that signal's largest magnitude (its amplitude).
+
+    ``c``, ``EI``, ``m_link``, ``m_hub``, ``J_hub``: a value for every link or a sequence of one
+    per link (:data:`PER_LINK` differs per link), given to both the FMU and MuJoCo."""
     from harness.verification.plant_run import run_plant
 
     n, N = n_links, n_segments
     theta0 = np.zeros(n) if theta0 is None else np.asarray(theta0, float)
     phi0 = np.zeros((n, N)) if phi0 is None else np.asarray(phi0, float)
     start = {"gravity": gravity, "J_payload": J_payload, "tolerance": 1e-11, "integrator": "DOPRI5"}
+    per = {k: np.broadcast_to(np.asarray(v, float), (n,)) for k, v in
+           (("c", c), ("EI", EI), ("m_link", m_link), ("m_hub", m_hub), ("J_hub", J_hub))}
     for i in range(n):
-        start.update({f"k_f[{i + 1}]": 0.0, f"c[{i + 1}]": c, f"theta0[{i + 1}]": float(theta0[i])})
+        start.update({f"k_f[{i + 1}]": 0.0, f"theta0[{i + 1}]": float(theta0[i])})
+        start.update({f"{k}[{i + 1}]": float(v[i]) for k, v in per.items()})
         start.update({f"phi0[{i + 1},{j + 1}]": float(phi0[i, j]) for j in range(N)})
 
     def fmu_inputs(t):
@@ -161,7 +174,8 @@ def compare_with_fmu(fmu, n_links: int, n_segments: int, discretization: str = "
         return d
 
     r = run_plant(fmu, start, stop_time=stop_time, step=step, inputs=None if inputs is None else fmu_inputs)
-    mj = simulate(mjcf(n, N, discretization, c=c, J_payload=J_payload, gravity=gravity, timestep=timestep),
+    mj = simulate(mjcf(n, N, discretization, c=per["c"], J_payload=J_payload, gravity=gravity, timestep=timestep,
+                       EI=per["EI"], m_link=per["m_link"], m_hub=per["m_hub"], J_hub=per["J_hub"]),
                   n, N, theta0, phi0, stop_time, step, inputs)
     out = {"warnings": mj["warnings"], "fmu": r, "mujoco": mj}
     for name, rate in (("theta", ""), ("phi", ""), ("dtheta", "d"), ("dphi", "d")):
@@ -175,3 +189,32 @@ def compare_with_fmu(fmu, n_links: int, n_segments: int, discretization: str = "
         out[f"{name}_error"] = float(np.max(np.abs(a - b)[:, keep] / scale[keep])) if keep.any() else 0.0
         out[f"{name}_amplitude"] = float(scale.max())
     return out
+
+
+def linear_poles(n_links: int, n_segments: int, theta0, L=0.5, EI=6.6667, m_link=0.3924, c=0.15, m_hub=1.0,
+                 J_hub=0.1, m_payload=0.1, J_payload=0.005) -> np.ndarray:
+    """Poles (1/s) of MuJoCo's chain linearized at rest at the joint angles ``theta0`` with straight
+    links (paper discretization, no friction): the eigenvalues of ``[[0, I], [-M^-1 K, -M^-1 C]]``
+    with ``M`` MuJoCo's joint-space mass matrix (``mj_fullM``) and ``K``, ``C`` its hinges'
+    stiffness and damping (the springs' ``b cos 0 = b``, Rayleigh ``c``). MuJoCo's hinges are the
+    joint and spring angles themselves, and poles do not depend on the coordinates, so they
+    compare directly with any other linearization of the same arm. Sorted by imaginary part, then
+    real part."""
+    import mujoco
+
+    xml = mjcf(n_links, n_segments, "paper", L=L, EI=EI, m_link=m_link, c=c, m_hub=m_hub, J_hub=J_hub,
+               m_payload=m_payload, J_payload=J_payload)
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    for i in range(n_links):
+        data.qpos[model.joint(f"theta_{i + 1}").qposadr[0]] = theta0[i]
+    mujoco.mj_forward(model, data)
+    nv = model.nv
+    M = np.zeros((nv, nv))
+    mujoco.mj_fullM(model, data, M) if not hasattr(data, "qM") else mujoco.mj_fullM(model, M, data.qM)
+    K = np.diag(np.asarray(model.jnt_stiffness, float)[model.dof_jntid])
+    C = np.diag(np.asarray(model.dof_damping, float))
+    Minv = np.linalg.inv(M)
+    A = np.block([[np.zeros((nv, nv)), np.eye(nv)], [-Minv @ K, -Minv @ C]])
+    lam = np.linalg.eigvals(A)
+    return lam[np.lexsort((lam.real, lam.imag))]
