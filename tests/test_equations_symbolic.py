@@ -121,7 +121,9 @@ def test_mass_matrix_velocity_terms_elastic_and_gravity_forces(case):
 def test_accelerations_solve_the_symbolic_equations(case):
     disc, f = case
     rng = np.random.default_rng(3)
-    p = ArmParameters(n_links=N_LINKS, n_segments=N_SEG, discretization=disc, gravity=9.81)
+    # per-link values that differ (link 1 the paper's), so that one link's value read for the other shows
+    p = ArmParameters(n_links=N_LINKS, n_segments=N_SEG, discretization=disc, gravity=9.81, EI=[6.6667, 3.0],
+                      m_link=[0.3924, 0.25], m_hub=[1.0, 0.6], J_hub=[0.1, 0.04], c=[0.15, 0.05])
     model = ArmModel(p)
     q = rng.uniform(-1, 1, model.n_q)
     dq = rng.uniform(-2, 2, model.n_q)
