@@ -3,22 +3,26 @@
 Sections (each check is a function in :mod:`harness.verification.checks` over a result, so
 users can run it on their own runs):
 
-1. plant FMU energy: conservation in free vibration, the ledger and passivity
-   under random and chirp inputs;
+1. plant FMU energy: conservation in free vibration, the ledger and the sign of the
+   dissipation under random and chirp inputs;
 2. the paper's two scenarios through the FMUs (Gauss-Seidel, default step):
    the plant ledger, the system ledger, the coupling's energy, agreement with
-   the monolithic reference, whose own system ledger must close;
+   the monolithic reference, whose own system ledger must close (all self-consistency), and
+   max |phi_11| over the whole task against the paper's figures;
 3. coupling energy against the communication step, Jacobi and Gauss-Seidel
    (first 0.4 s of the straight scenario, every step recorded), observed order;
 4. passivity: the controller with a frozen reference, the co-simulated system
-   (Hannaford-Ryu observer; largest passive step, both couplings), and the
-   linearized plant's collocated transfer matrix (python-control, positive real,
-   modal frequencies);
+   (Hannaford-Ryu observer; largest passive step, both couplings), the
+   linearized plant's collocated transfer matrix (python-control, positive real) and its
+   poles against MuJoCo's linearized chain (per-link parameters that differ); the controller
+   FMU against the paper's law written from its equations
+   (:mod:`harness.verification.controller_reference`);
 5. convergence to exact references as n_segments grows: elastica (5 loads),
    buckling, frequencies with and without a tip body, both discretizations;
    the stored references themselves;
-6. statics and dynamics through the plant FMU itself: settling under a tip load,
-   free vibration and its spectrum;
+6. statics and dynamics through the plant FMU itself: settling under a tip load onto the
+   bar chain's own equilibrium and against the exact elastica, free vibration at the
+   chain's first frequency and its spectrum;
 7. the coupling schemes against the monolithic reference, their largest passive and
    accurate steps;
 8. dissipation through the plant FMU against references written without the model
@@ -27,7 +31,7 @@ users can run it on their own runs):
    MuJoCo (:mod:`harness.verification.mujoco_chain`).
 
 The long co-simulations run in two worker processes. Writes ``DIR/summary.json``
-(contract format, plus ``"studies"``), ``DIR/report.html`` (self-contained) and
+(contract format with ``relation`` and ``kind`` on every check, plus ``"studies"``), ``DIR/report.html`` (self-contained) and
 the figures as PNG files.
 """
 from __future__ import annotations
