@@ -302,10 +302,10 @@ def _one_process(script, *args, env=None):
 
 
 @pytest.mark.parametrize("order", [(2, 3), (3, 2)])
-def test_the_fmi2_and_fmi3_twins_run_one_after_the_other_in_one_process(system_2x4, fmi3_fuzz_targets, order):
+def test_the_fmi2_and_fmi3_twins_run_one_after_the_other_in_one_process(system_2x4, system_2x4_fmi3, order):
     """The first FMU's model code was imported from its folder, which fmpy deleted; the second
     found no fmu_src.slaves._fmi3 there (ModuleNotFoundError, fmi3InstantiateCoSimulation failed)."""
-    fmus = {2: system_2x4["plant"], 3: fmi3_fuzz_targets["plant"][0].parent / "fmus" / "FlexibleArm_2x4_fmi3.fmu"}
+    fmus = {2: system_2x4["plant"], 3: system_2x4_fmi3["plant"]}
     results, text = _one_process(ONE_PROCESS, *(fmus[v] for v in order))
     assert [r[0] for r in results] == ["ok", "ok"], text[-3000:]
     assert results[0][1] == pytest.approx(results[1][1], rel=1e-9, abs=1e-15) and results[0][1] > 0, results
