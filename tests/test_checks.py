@@ -152,7 +152,7 @@ def test_a_section_that_raises_becomes_a_failed_check_and_the_rest_goes_on():
     assert len(checks) == 1
     c = checks[0].to_dict()
     assert c["name"] == "controller passivity: ran to completion" and c["passed"] is False
-    assert c["detail"] == "RuntimeError: closed-loop integration diverged at t = 0.0017 s"
+    assert c["detail"] == "RuntimeError: closed-loop integration diverged at t = 0.0017 s\nsecond line"  # whole
 
 
 def test_richardson_finds_the_order_and_the_limit_of_a_known_sequence():

@@ -52,7 +52,8 @@ def test_ssp_lists_both_fmus_and_every_connection(system_2x4, tmp_path):
     assert got == expected and len(got) == 2 * (2 + 8) + (2 + 8)
     # Every parameter is in the package, with its type.
     plant, ctrl = system.parameters["plant"], system.parameters["controller"]
-    assert plant["EI[2]"] == pytest.approx(6.6667) and plant["integrator"] == "auto"
+    # a String parameter at its default stays out of the system (OMSimulator binds no String)
+    assert plant["EI[2]"] == pytest.approx(6.6667) and "integrator" not in plant
     assert ctrl["trajectory"] == 0 and isinstance(ctrl["trajectory"], int) and ctrl["Kc[1]"] == 4e5
     assert plant["L[1]"] == ctrl["L[1]"] and plant["L[2]"] == ctrl["L[2]"]
 

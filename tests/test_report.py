@@ -331,7 +331,7 @@ def test_sweep_heat_maps_share_one_colour_scale_and_label_units(tmp_path):
         row = {"run": spec.key(run), **run, "status": "ok", "message": "",
                "max_abs_phi_11_deg": (10.0 if big else 1.0) * rng.uniform(1, 2),
                "max_tip_error_m": (1e-2 if big else 1e-6) * rng.uniform(1, 2), "coupling_energy_J": 0.0,
-               "passivity_min_J": 0.0, "run_time_s": 1.0, "passive": "true", "end_time_s": 1.0, "worker": "w"}
+               "passivity_min_J": 0.0, "peak_joint_torque_Nm": 1.0, "run_time_s": 1.0, "passive": "true", "end_time_s": 1.0, "worker": "w"}
         rows.append([sweep._cell(row[h]) for h in header])
     import csv
     with open(tmp_path / "runs.csv", "w", newline="") as fh:
