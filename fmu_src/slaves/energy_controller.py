@@ -56,12 +56,75 @@ CONTROLLER_OUTPUTS = {
 }
 
 
-class EnergyControllerModel(ModelSlave):
+class ControllerModel(ModelSlave):
+    """What every controller slave shares (the energy-based law and the comparators of
+    :mod:`fmu_src.slaves.joint_controllers`): its state is the time of its last evaluation, its
+    inputs are checked finite before the law runs, its outputs are written only when the law
+    succeeded, and the powers it reports are integrated over each step (trapezoid)."""
+
+    #: The model's name, in messages.
+    LAW = "controller"
+
+    def model_time(self) -> float:
+        return float(self.time)
+
+    def model_state(self):
+        return {"time": self.time}
+
+    def check_model_state(self, state) -> None:
+        if not (isinstance(state, dict) and set(state) == {"time"} and isinstance(state["time"], (int, float))
+                and np.isfinite(state["time"])):
+            raise ValueError(f"the FMU state is not a state of {self.LAW}")
+
+    def restore_model_state(self, state) -> None:
+        self.time = float(state["time"])
+
+    def _check_inputs(self) -> None:
+        """ValueError naming the first input element that is not finite."""
+        v = self.value
+        for name in ("theta", "dtheta", "phi", "dphi"):
+            a = v(name)
+            if np.isfinite(a).all():  # the common case, cheap
+                continue
+            bad = np.argwhere(~np.isfinite(a))
+            idx = ",".join(str(int(k) + 1) for k in bad[0])
+            raise ValueError(f"input {name}[{idx}] = {float(a[tuple(bad[0])])!r} is not finite")
+
+    def _write_outputs(self, acts, acc, t: float, tau, M, K_if, C_if) -> None:
+        """The outputs every controller has, from the law's actions at ``t``."""
+        v = self.value
+        v("tau")[...] = tau
+        v("M")[...] = M
+        v("x_des")[...] = acts.x_des[:, 0]
+        v("y_des")[...] = acts.x_des[:, 1]
+        v("U_c")[...] = acts.U_c
+        v("P_plant")[...] = acts.P_plant
+        v("P_ref")[...] = acts.P_ref
+        v("P_cdamp")[...] = acts.P_cdamp
+        v("vx_des")[...] = acts.v_des[:, 0]
+        v("vy_des")[...] = acts.v_des[:, 1]
+        v("ax_des")[...] = acc[:, 0]
+        v("ay_des")[...] = acc[:, 1]
+        v("t_des")[...] = t
+        v("K_if")[...] = K_if
+        v("C_if")[...] = C_if
+
+    def step(self, current_time: float, step_size: float) -> None:
+        v = self.value
+        P_ref0, P_cd0 = float(v("P_ref")[()]), float(v("P_cdamp")[()])
+        acts = self._evaluate(current_time + step_size)  # raises before writing: a refused step changes nothing
+        v("W_ref")[...] += 0.5 * step_size * (P_ref0 + acts.P_ref)
+        v("W_cdamp")[...] += 0.5 * step_size * (P_cd0 + acts.P_cdamp)
+        self.time = current_time + step_size
+
+
+class EnergyControllerModel(ControllerModel):
     """Energy-based trajectory tracking and vibration control (paper eqs. 13-19)."""
 
     N_LINKS = 2
     N_SEGMENTS = 4
     DISCRETIZATION = "paper"
+    LAW = "EnergyController"
 
     description = ("Energy-based controller: virtual springs (Kc) and dampers (Cc) between each link "
                    "tip and its desired trajectory, fed back as joint torques and lumped moments")
@@ -120,30 +183,10 @@ class EnergyControllerModel(ModelSlave):
         self.value("W_ref")[...] = 0.0
         self.value("W_cdamp")[...] = 0.0
 
-    def model_time(self) -> float:
-        return float(self.time)
-
-    def model_state(self):
-        return {"time": self.time}
-
-    def check_model_state(self, state) -> None:
-        if not (isinstance(state, dict) and set(state) == {"time"} and isinstance(state["time"], (int, float))
-                and np.isfinite(state["time"])):
-            raise ValueError("the FMU state is not an EnergyController state")
-
-    def restore_model_state(self, state) -> None:
-        self.time = float(state["time"])
-
     def _evaluate(self, t: float):
         """The law at ``t`` from the current inputs; outputs are written only if it succeeds."""
         v = self.value
-        for name in ("theta", "dtheta", "phi", "dphi"):
-            a = v(name)
-            if np.isfinite(a).all():  # the common case, cheap
-                continue
-            bad = np.argwhere(~np.isfinite(a))
-            idx = ",".join(str(int(k) + 1) for k in bad[0])
-            raise ValueError(f"input {name}[{idx}] = {float(a[tuple(bad[0])])!r} is not finite")
+        self._check_inputs()
         x_des, v_des, acc = self.law.trajectory.desired_state(t)
         acts = self.law.actions(v("theta"), v("dtheta"), v("phi"), v("dphi"), t, desired=(x_des, v_des))
         if not (np.all(np.isfinite(acts.tau)) and np.all(np.isfinite(acts.M))):
@@ -158,30 +201,8 @@ class EnergyControllerModel(ModelSlave):
             M = np.zeros_like(M)
         acts.P_plant -= cut
         acts.P_cdamp += cut
-        v("tau")[...] = tau
-        v("M")[...] = M
-        v("x_des")[...] = acts.x_des[:, 0]
-        v("y_des")[...] = acts.x_des[:, 1]
-        v("U_c")[...] = acts.U_c
-        v("P_plant")[...] = acts.P_plant
-        v("P_ref")[...] = acts.P_ref
-        v("P_cdamp")[...] = acts.P_cdamp
-        v("vx_des")[...] = acts.v_des[:, 0]
-        v("vy_des")[...] = acts.v_des[:, 1]
-        v("ax_des")[...] = acc[:, 0]
-        v("ay_des")[...] = acc[:, 1]
-        v("t_des")[...] = t
-        v("K_if")[...] = self.law.Kc
-        v("C_if")[...] = self.law.Cc
+        self._write_outputs(acts, acc, t, tau, M, self.law.Kc, self.law.Cc)
         return acts
-
-    def step(self, current_time: float, step_size: float) -> None:
-        v = self.value
-        P_ref0, P_cd0 = float(v("P_ref")[()]), float(v("P_cdamp")[()])
-        acts = self._evaluate(current_time + step_size)  # raises before writing: a refused step changes nothing
-        v("W_ref")[...] += 0.5 * step_size * (P_ref0 + acts.P_ref)
-        v("W_cdamp")[...] += 0.5 * step_size * (P_cd0 + acts.P_cdamp)
-        self.time = current_time + step_size
 
 
 def __getattr__(name):

@@ -22,8 +22,8 @@ import numpy as np
 
 from .. import joint_control as _laws
 from ..parameters import LINK_PARAMETERS, SCALAR_PARAMETERS, ArmParameters, ParameterError
-from ._fmi import DefaultExperiment, ModelSlave
-from .energy_controller import CONTROLLER_OUTPUTS
+from ._fmi import DefaultExperiment
+from .energy_controller import CONTROLLER_OUTPUTS, ControllerModel
 from ..trajectory import TRAJECTORIES, Trajectory
 
 #: The nominal-model parameters each law reads (the rest of ArmParameters keeps its default).
@@ -36,7 +36,7 @@ _UNITS = {"JointPD": ("N.m/rad", "N.m.s/rad"), "ComputedTorque": ("1/s2", "1/s")
           "CompositeControl": ("1/s2", "1/s")}
 
 
-class JointLawModel(ModelSlave):
+class JointLawModel(ControllerModel):
     """What the three slaves share; ``LAW`` names the law of :data:`fmu_src.joint_control.LAWS`."""
 
     N_LINKS = 2
@@ -108,59 +108,17 @@ class JointLawModel(ModelSlave):
         self.value("W_ref")[...] = 0.0
         self.value("W_cdamp")[...] = 0.0
 
-    def model_time(self) -> float:
-        return float(self.time)
-
-    def model_state(self):
-        return {"time": self.time}
-
-    def check_model_state(self, state) -> None:
-        if not (isinstance(state, dict) and set(state) == {"time"} and isinstance(state["time"], (int, float))
-                and np.isfinite(state["time"])):
-            raise ValueError(f"the FMU state is not a {self.LAW} state")
-
-    def restore_model_state(self, state) -> None:
-        self.time = float(state["time"])
-
     def _evaluate(self, t: float):
         """The law at ``t`` from the current inputs; outputs are written only if it succeeds."""
         v = self.value
-        for name in ("theta", "dtheta", "phi", "dphi"):
-            a = v(name)
-            if np.isfinite(a).all():
-                continue
-            bad = np.argwhere(~np.isfinite(a))
-            idx = ",".join(str(int(k) + 1) for k in bad[0])
-            raise ValueError(f"input {name}[{idx}] = {float(a[tuple(bad[0])])!r} is not finite")
+        self._check_inputs()
         x_des, v_des, acc = self.law.trajectory.desired_state(t)
         acts = self.law.actions(v("theta"), v("dtheta"), v("phi"), v("dphi"), t, desired=(x_des, v_des))
         if not np.all(np.isfinite(acts.tau)):
             raise ArithmeticError("control law produced a non-finite torque")
-        v("tau")[...] = acts.tau
-        v("M")[...] = 0.0
-        v("x_des")[...] = acts.x_des[:, 0]
-        v("y_des")[...] = acts.x_des[:, 1]
-        v("U_c")[...] = acts.U_c
-        v("P_plant")[...] = acts.P_plant
-        v("P_ref")[...] = acts.P_ref
-        v("P_cdamp")[...] = acts.P_cdamp
-        v("vx_des")[...] = acts.v_des[:, 0]
-        v("vy_des")[...] = acts.v_des[:, 1]
-        v("ax_des")[...] = acc[:, 0]
-        v("ay_des")[...] = acc[:, 1]
-        v("t_des")[...] = t
-        v("K_if")[...] = 0.0
-        v("C_if")[...] = 0.0
+        self._write_outputs(acts, acc, t, acts.tau, 0.0, 0.0, 0.0)
         v("theta_ref")[...] = self.law.last_reference[0]
         return acts
-
-    def step(self, current_time: float, step_size: float) -> None:
-        v = self.value
-        P_ref0, P_cd0 = float(v("P_ref")[()]), float(v("P_cdamp")[()])
-        acts = self._evaluate(current_time + step_size)
-        v("W_ref")[...] += 0.5 * step_size * (P_ref0 + acts.P_ref)
-        v("W_cdamp")[...] += 0.5 * step_size * (P_cd0 + acts.P_cdamp)
-        self.time = current_time + step_size
 
 
 class JointPDModel(JointLawModel):
