@@ -32,31 +32,13 @@ from .controller import ControlActions
 from .model import ArmModel
 from .parameters import ArmParameters, ParameterError
 from .rigid import RigidArmModel
-from .trajectory import HOLD, STRAIGHT, Trajectory, loop_path, loop_path_curvature, motion_law, \
-    motion_law_acceleration, straight_path, straight_path_curvature, two_link_ik
+from .trajectory import Trajectory
 
 
 def rigid_joint_state(traj: Trajectory, t: float):
     """Joint angles (rad), rates (rad/s) and accelerations (rad/s^2), each (n_links,), of the rigid
     arm whose tips follow ``traj`` at ``t`` (s): its inverse kinematics, analytic."""
-    if traj.kind == HOLD:
-        n = traj.L.size
-        return traj.theta_hold.copy(), np.zeros(n), np.zeros(n)
-    u, du = motion_law(t, traj.T_task, traj.u0, traj.amplitude)
-    ddu = motion_law_acceleration(t, traj.T_task, traj.amplitude)
-    path, curv = (straight_path, straight_path_curvature) if traj.kind == STRAIGHT else (loop_path,
-                                                                                         loop_path_curvature)
-    L1, L2 = float(traj.L[0]), float(traj.L[1])
-    p, dp_du, deficit = path(u, L1, L2)
-    v = dp_du * du
-    acc = dp_du * ddu + curv(u, L1, L2) * du * du
-    q, dq = two_link_ik(p, v, L1, L2, elbow=traj.elbow, deficit=deficit)
-    c1, s1 = math.cos(q[0]), math.sin(q[0])
-    c12, s12 = math.cos(q[0] + q[1]), math.sin(q[0] + q[1])
-    w1, w12 = dq[0], dq[0] + dq[1]
-    Jdq = np.array([-L1 * c1 * w1 ** 2 - L2 * c12 * w12 ** 2, -L1 * s1 * w1 ** 2 - L2 * s12 * w12 ** 2])
-    _, ddq = two_link_ik(p, acc - Jdq, L1, L2, elbow=traj.elbow, deficit=deficit)
-    return q, dq, ddq
+    return traj.joint_state(t)
 
 
 class JointReference:

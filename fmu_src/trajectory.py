@@ -281,6 +281,26 @@ class Trajectory:
         every step)."""
         if self.kind == HOLD:
             return self._hold_points.copy(), np.zeros_like(self._hold_points), np.zeros_like(self._hold_points)
+        p, v, acc, q, dq, ddq = self._path_and_joints(t)
+        L1 = self._L1
+        c1, s1 = math.cos(q[0]), math.sin(q[0])
+        w1 = dq[0]
+        x, vd = self._tips(p, v, q, dq)
+        a = np.array([[-L1 * s1 * ddq[0] - L1 * c1 * w1 ** 2, L1 * c1 * ddq[0] - L1 * s1 * w1 ** 2], acc])
+        return x, vd, a
+
+    def joint_state(self, t):
+        """Joint angles (rad), rates (rad/s) and accelerations (rad/s^2), each (n_links,), of the
+        rigid arm whose tips follow the path at ``t`` (s): its inverse kinematics, analytic."""
+        if self.kind == HOLD:
+            n = self.L.size
+            return self.theta_hold.copy(), np.zeros(n), np.zeros(n)
+        return self._path_and_joints(t)[3:]
+
+    def _path_and_joints(self, t):
+        """End-effector position, velocity, acceleration on the path at ``t``, and the rigid
+        inverse kinematics' joint angles, rates and accelerations (``ddtheta = J^-1 (p'' - dJ/dt
+        dtheta)``)."""
         u, du = motion_law(t, self.T_task, self.u0, self.amplitude)
         ddu = motion_law_acceleration(t, self.T_task, self.amplitude)
         path, curv = (straight_path, straight_path_curvature) if self.kind == STRAIGHT else (loop_path, loop_path_curvature)
@@ -294,9 +314,7 @@ class Trajectory:
         w1, w12 = dq[0], dq[0] + dq[1]
         Jdq = np.array([-L1 * c1 * w1 ** 2 - L2 * c12 * w12 ** 2, -L1 * s1 * w1 ** 2 - L2 * s12 * w12 ** 2])
         _, ddq = two_link_ik(p, acc - Jdq, L1, L2, elbow=self.elbow, deficit=deficit)
-        x, vd = self._tips(p, v, q, dq)
-        a = np.array([[-L1 * s1 * ddq[0] - L1 * c1 * w1 ** 2, L1 * c1 * ddq[0] - L1 * s1 * w1 ** 2], acc])
-        return x, vd, a
+        return p, v, acc, q, dq, ddq
 
     def desired(self, t):
         """Desired tip of every link at time ``t`` (s).
