@@ -59,16 +59,23 @@ def _rows(csv_path):
     return csv_path.exists() and csv_path.stat().st_size > 20000
 
 
-def test_sigterm_stops_simulate_like_ctrl_c(tmp_path):
-    tmpdir, env = _env(tmp_path)
-    out = tmp_path / "loop"
-    proc = subprocess.Popen(FLEXARM + ["simulate", "loop", "--out", str(out), "--quiet"], env=env, cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def _terminated_with_results_kept(proc, out):
+    """SIGTERM once ``out/results.csv`` grows; the run must end with 143, one line, and a
+    summary.json marked interrupted by SIGTERM, which is returned."""
     _, stderr = _terminate_when(proc, lambda: _rows(out / "results.csv"), "results.csv to grow")
     assert proc.returncode == 143, stderr
     assert "terminated (SIGTERM) at t = " in stderr and "Traceback" not in stderr, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["failed"] and summary["interrupted"] and summary["signal"] == "SIGTERM", summary
+    return summary
+
+
+def test_sigterm_stops_simulate_like_ctrl_c(tmp_path):
+    tmpdir, env = _env(tmp_path)
+    out = tmp_path / "loop"
+    proc = subprocess.Popen(FLEXARM + ["simulate", "loop", "--out", str(out), "--quiet"], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    summary = _terminated_with_results_kept(proc, out)
     rows = (out / "results.csv").read_text().splitlines()
     assert float(rows[-1].split(",")[0]) == pytest.approx(summary["failed_at_s"], abs=1e-3)
     assert _leftovers(tmpdir) == []
@@ -80,11 +87,7 @@ def test_sigterm_stops_cosim_like_ctrl_c(system_2x4, tmp_path):
     proc = subprocess.Popen(FLEXARM + ["cosim", str(system_2x4["ssp"]), "--stop-time", "2", "--step", "5e-5",
                                        "--out", str(out), "--quiet"], env=env, cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _, stderr = _terminate_when(proc, lambda: _rows(out / "results.csv"), "results.csv to grow")
-    assert proc.returncode == 143, stderr
-    assert "terminated (SIGTERM) at t = " in stderr and "Traceback" not in stderr, stderr
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["failed"] and summary["interrupted"] and summary["signal"] == "SIGTERM", summary
+    _terminated_with_results_kept(proc, out)
     assert _leftovers(tmpdir) == []
 
 
