@@ -127,7 +127,7 @@ def _fmu_release(fmu, start: dict, stop_time: float, tolerance=None):
 
 def _library_release(N: int, bend: float, friction: bool, stop_time: float) -> tuple:
     """The same integration in the plant library with the FMU's defaults: (method, counts per s)."""
-    from fmu_src import compiled
+    from fmu_src import kernels
 
     kw = {} if friction else {"k_f": [0.0, 0.0]}
     params = ArmParameters(n_links=2, n_segments=N, discretization="second-order", **kw)
@@ -140,8 +140,8 @@ def _library_release(N: int, bend: float, friction: bool, stop_time: float) -> t
         for _ in range(int(round(stop_time / COMM))):
             sim.advance(COMM, u)
     except IntegrationError as exc:  # the counts up to the failure, and why
-        return f"{sim.method} (failed: {exc})", {k: float(v) / stop_time for k, v in zip(compiled.STATS, sim.stats)}
-    return sim.method, {k: float(v) / stop_time for k, v in zip(compiled.STATS, sim.stats)}
+        return f"{sim.method} (failed: {exc})", {k: float(v) / stop_time for k, v in zip(kernels.STATS, sim.stats)}
+    return sim.method, {k: float(v) / stop_time for k, v in zip(kernels.STATS, sim.stats)}
 
 
 def release(segments, stop_time: float = 0.2, ref_tolerance: float = 1e-10, build_dir=None) -> list:

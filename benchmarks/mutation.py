@@ -34,11 +34,11 @@ MUTATIONS = {
          "return tau_C + (tau_S - tau_C) * np.exp(-np.abs(dtheta / v_s))"),
         ("fmu_src/friction.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
          "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-abs(v / v_s[i]))"),
-        ("fmu_src/compiled.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
+        ("fmu_src/kernels/dynamics.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
          "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-abs(v / v_s[i]))")],
     "friction acting with the wrong sign": [
         ("fmu_src/plant.py", "u.F_tip, -tau_f, f)", "u.F_tip, tau_f, f)"),
-        ("fmu_src/compiled.py", "joint = tau[i] - y[2 * nq + i]", "joint = tau[i] + y[2 * nq + i]")],
+        ("fmu_src/kernels/dynamics.py", "joint = tau[i] - y[2 * nq + i]", "joint = tau[i] + y[2 * nq + i]")],
     "friction stiffness k_f x 10": [
         ("fmu_src/parameters.py", "        self.validate()\n\n    # ------------------------------------------------------------------ checks",
          "        self.validate()\n        self.k_f = 10.0 * self.k_f\n\n    # ---------------------------------------------------------- checks")],
@@ -52,18 +52,18 @@ MUTATIONS = {
         ("fmu_src/model.py", "w[0] = w[-1] = 0.5", "w[0] = w[-1] = 1.0")],
     "payload inertia x 2": [
         ("fmu_src/model.py", "Mc += p.J_payload * np.outer(w, w)", "Mc += 2.0 * p.J_payload * np.outer(w, w)"),
-        ("fmu_src/compiled.py", "rot[nb - 1] += params.J_payload", "rot[nb - 1] += 2.0 * params.J_payload"),
-        ("fmu_src/compiled.py", "payload_sm = float(params.J_payload)", "payload_sm = 2.0 * float(params.J_payload)")],
+        ("fmu_src/kernels/data.py", "rot[nb - 1] += params.J_payload", "rot[nb - 1] += 2.0 * params.J_payload"),
+        ("fmu_src/kernels/data.py", "payload_sm = float(params.J_payload)", "payload_sm = 2.0 * float(params.J_payload)")],
     "gravity along +Y0": [
         ("fmu_src/model.py", "Qz[self.n_links:] = -g * self._lS * np.cos(beta)", "Qz[self.n_links:] = g * self._lS * np.cos(beta)"),
         ("fmu_src/model.py", "return float(g * self._lS @ np.sin(beta))", "return float(-g * self._lS @ np.sin(beta))"),
         ("fmu_src/model.py", "rhs[n:] -= g * self._lS * c", "rhs[n:] += g * self._lS * c"),
-        ("fmu_src/compiled.py", "fy = ext[k, 1] - m * gravity", "fy = ext[k, 1] + m * gravity"),
-        ("fmu_src/compiled.py", "E_grav += gravity * lS[m] * s", "E_grav -= gravity * lS[m] * s")],
+        ("fmu_src/kernels/chain.py", "fy = ext[k, 1] - m * gravity", "fy = ext[k, 1] + m * gravity"),
+        ("fmu_src/kernels/ledger.py", "E_grav += gravity * lS[m] * s", "E_grav -= gravity * lS[m] * s")],
     "control damper with the wrong sign": [
         ("fmu_src/controller.py", "f = -self.Kc[:, None] * e - self.Cc[:, None] * v", "f = -self.Kc[:, None] * e + self.Cc[:, None] * v"),
-        ("fmu_src/compiled.py", "f[i, 0] = -Kc[i] * ex - Cc[i] * rx", "f[i, 0] = -Kc[i] * ex + Cc[i] * rx"),
-        ("fmu_src/compiled.py", "f[i, 1] = -Kc[i] * ey - Cc[i] * ry", "f[i, 1] = -Kc[i] * ey + Cc[i] * ry")],
+        ("fmu_src/kernels/control_law.py", "f[i, 0] = -Kc[i] * ex - Cc[i] * rx", "f[i, 0] = -Kc[i] * ex + Cc[i] * rx"),
+        ("fmu_src/kernels/control_law.py", "f[i, 1] = -Kc[i] * ey - Cc[i] * ry", "f[i, 1] = -Kc[i] * ey + Cc[i] * ry")],
     "Kc x 1.05 inside the control law only": [
         ("fmu_src/controller.py", "return 0.5 * float(self.Kc @ np.sum(e * e, axis=1))",
          "return 0.5 * 1.05 * float(self.Kc @ np.sum(e * e, axis=1))"),
@@ -92,7 +92,7 @@ MUTATIONS = {
         ("fmu_src/model.py", "mu[i * N] += p.m_hub[i]", "mu[i * N] += p.m_hub[0]")],
     "hub 2's J_hub read from hub 1": [
         ("fmu_src/model.py", "Mc[np.arange(n), np.arange(n)] = p.J_hub", "Mc[np.arange(n), np.arange(n)] = p.J_hub[0]"),
-        ("fmu_src/compiled.py", "rot[h] = params.J_hub[i]", "rot[h] = params.J_hub[0]")],
+        ("fmu_src/kernels/data.py", "rot[h] = params.J_hub[i]", "rot[h] = params.J_hub[0]")],
     # ---- the controller and the trajectory, the books balanced (U_c, the powers and the interface
     # springs all take the changed gains; the monolithic reference shares them)
     "control damper gain Cc x 1.1 (books balanced)": [
@@ -114,21 +114,21 @@ MUTATIONS = {
          "return 0.9 * tau_C + (tau_S - 0.9 * tau_C) * np.exp(-(dtheta / v_s) ** 2)"),
         ("fmu_src/friction.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
          "tau_L = 0.9 * tau_C[i] + (tau_S[i] - 0.9 * tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)"),
-        ("fmu_src/compiled.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
+        ("fmu_src/kernels/dynamics.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
          "tau_L = 0.9 * tau_C[i] + (tau_S[i] - 0.9 * tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)"),
-        ("fmu_src/compiled.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * e\n",
+        ("fmu_src/kernels/newton.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * e\n",
          "tau_L = 0.9 * tau_C[i] + (tau_S[i] - 0.9 * tau_C[i]) * e\n"),
-        ("fmu_src/compiled.py", "dtau_L = (tau_S[i] - tau_C[i]) * e * (", "dtau_L = (tau_S[i] - 0.9 * tau_C[i]) * e * (")],
+        ("fmu_src/kernels/newton.py", "dtau_L = (tau_S[i] - tau_C[i]) * e * (", "dtau_L = (tau_S[i] - 0.9 * tau_C[i]) * e * (")],
     "static level tau_S x 1.1": [
         ("fmu_src/friction.py", "return tau_C + (tau_S - tau_C) * np.exp(-(dtheta / v_s) ** 2)",
          "return tau_C + (1.1 * tau_S - tau_C) * np.exp(-(dtheta / v_s) ** 2)"),
         ("fmu_src/friction.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
          "tau_L = tau_C[i] + (1.1 * tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)"),
-        ("fmu_src/compiled.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
+        ("fmu_src/kernels/dynamics.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
          "tau_L = tau_C[i] + (1.1 * tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)"),
-        ("fmu_src/compiled.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * e\n",
+        ("fmu_src/kernels/newton.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * e\n",
          "tau_L = tau_C[i] + (1.1 * tau_S[i] - tau_C[i]) * e\n"),
-        ("fmu_src/compiled.py", "dtau_L = (tau_S[i] - tau_C[i]) * e * (", "dtau_L = (1.1 * tau_S[i] - tau_C[i]) * e * (")],
+        ("fmu_src/kernels/newton.py", "dtau_L = (tau_S[i] - tau_C[i]) * e * (", "dtau_L = (1.1 * tau_S[i] - tau_C[i]) * e * (")],
     # ---- inertia placement
     "hub mass placed at the first bar's end instead of the joint": [
         ("fmu_src/model.py", "mu[i * N] += p.m_hub[i]", "mu[i * N + 1] += p.m_hub[i]")],

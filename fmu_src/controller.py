@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import compiled as _compiled
+from . import kernels as _kernels
 from .model import ArmModel
 from .parameters import ParameterError
 from .trajectory import Trajectory
@@ -64,7 +64,7 @@ class EnergyController:
         Desired tip motions.
     compiled : bool, optional
         Evaluate :meth:`actions` with the numba kernel
-        :func:`fmu_src.compiled.control_forces` (default: whenever it is available) or
+        :func:`fmu_src.kernels.control_forces` (default: whenever it is available) or
         with numpy (``False``); both give the same result to round-off.
     """
 
@@ -76,10 +76,10 @@ class EnergyController:
         if trajectory.L.shape != (n,) or not np.allclose(trajectory.L, model.params.L, rtol=1e-12):
             raise ParameterError("L", tuple(trajectory.L), "trajectory and arm link lengths differ")
         self.trajectory = trajectory
-        self.compiled = _compiled.AVAILABLE if compiled is None else bool(compiled)
-        if self.compiled and not _compiled.AVAILABLE:
+        self.compiled = _kernels.AVAILABLE if compiled is None else bool(compiled)
+        if self.compiled and not _kernels.AVAILABLE:
             raise ValueError("invalid parameter compiled = True: numba is not available")
-        self._md = _compiled.model_data(model, model.params) if self.compiled else None
+        self._md = _kernels.model_data(model, model.params) if self.compiled else None
 
     @staticmethod
     def _check(name, value, n, strict):
@@ -140,7 +140,7 @@ class EnergyController:
         n, N = m.n_links, m.n_segments
         x_des, v_des = self.trajectory.desired(t) if desired is None else desired
         Q, M, f = np.empty(m.n_q), np.empty(n * N), np.empty((n, 2))
-        U_c, P_plant, P_ref, P_cdamp = _compiled.control_forces(
+        U_c, P_plant, P_ref, P_cdamp = _kernels.control_forces(
             self._md, _flat(theta), _flat(dtheta), _flat(phi), _flat(dphi), x_des, v_des,
             self.Kc, self.Cc, Q, M, f)
         return ControlActions(tau=Q[:n].copy(), M=M.reshape(n, N), force=f, x_des=x_des, v_des=v_des,

@@ -31,13 +31,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import integrate as _scipy_integrate
 
-from . import compiled as _compiled
+from . import kernels as _kernels
 from .friction import friction_energy, friction_terms
 from .model import ArmModel
 from .parameters import ArmParameters
 
 #: Integration methods offered. ``DOPRI5``, ``BDF5`` and ``RADAU5`` are the project's
-#: own, compiled (:mod:`fmu_src.compiled`), and carry their state (step size; BDF5 also
+#: own, compiled (:mod:`fmu_src.kernels`), and carry their state (step size; BDF5 also
 #: its history) from one communication step to the next: no restart cost.
 #: ``DOPRI5``, explicit Dormand-Prince 5(4): at tolerances of 1e-7 and tighter its step
 #: is set by accuracy (the chain's highest modes), looser than that by stability (the
@@ -90,8 +90,8 @@ DEFAULT_MAX_STEP_WALL_TIME = 60.0
 #: it the step is not resolved in double precision (and scipy's LSODA does not return).
 MIN_RELATIVE_STEP = 1e-12
 
-# Dormand-Prince 5(4) tableau: the one the compiled twin uses (fmu_src.compiled).
-_DP_C, _DP_A, _DP_B, _DP_E = _compiled.DP_C, _compiled.DP_A, _compiled.DP_B, _compiled.DP_E
+# Dormand-Prince 5(4) tableau: the one the compiled twin uses (fmu_src.kernels.dopri5).
+_DP_C, _DP_A, _DP_B, _DP_E = _kernels.DP_C, _kernels.DP_A, _kernels.DP_B, _kernels.DP_E
 
 
 def _floats(a) -> list:
@@ -354,7 +354,7 @@ class PlantSimulator:
         :meth:`reset` (:func:`choose_method`, with the interface springs of that step).
     compiled : bool, optional
         Integrate ``DOPRI5`` and evaluate the ledger with the numba kernels of
-        :mod:`fmu_src.compiled` (default: whenever they are available), or with the
+        :mod:`fmu_src.kernels` (default: whenever they are available), or with the
         numpy twins (``False``; ``RADAU5`` then refuses). Both give the same result
         to round-off.
     max_steps : int, optional
@@ -410,18 +410,18 @@ class PlantSimulator:
         self._sl_imp = slice(self._i_w + 5, self._i_w + 5 + n * params.n_segments)
         self.inputs = PlantInputs.zeros(n, params.n_segments)
         self._first_step = None
-        self.compiled = _compiled.AVAILABLE if compiled is None else bool(compiled)
-        if self.compiled and not _compiled.AVAILABLE:
+        self.compiled = _kernels.AVAILABLE if compiled is None else bool(compiled)
+        if self.compiled and not _kernels.AVAILABLE:
             raise ValueError("invalid parameter compiled = True: numba is not available")
         if method in COMPILED_ONLY and not self.compiled:
             raise ValueError(f"invalid parameter method = {method!r}: it is compiled with numba, which is "
                              "not available (or FLEXARM_COMPILED=0); use DOPRI5, Radau or BDF")
-        self._md = _compiled.model_data(self.model, params) if self.compiled else None
+        self._md = _kernels.model_data(self.model, params) if self.compiled else None
         #: BDF5's history (the backward differences of the solution), carried from one step to
         #: the next; its first entry is 0 while there is none.
-        self._history = np.zeros(_compiled.bdf_carry_size(self._sl_imp.stop))
-        #: Work counters of the compiled integrators, :data:`fmu_src.compiled.STATS` (int64).
-        self.stats = np.zeros(len(_compiled.STATS), np.int64)
+        self._history = np.zeros(_kernels.bdf_carry_size(self._sl_imp.stop))
+        #: Work counters of the compiled integrators, :data:`fmu_src.kernels.STATS` (int64).
+        self.stats = np.zeros(len(_kernels.STATS), np.int64)
         self._u_data = self._u_data_of = None
         #: The interface springs (with their anchor path) of the last step, or None.
         self.anchor_path: InterfaceSprings | None = None
@@ -499,7 +499,7 @@ class PlantSimulator:
     def _dopri5(self, h: float, u: PlantInputs):
         """Integrate over ``h`` with the carried step size; return the new state and step proposal.
 
-        The numpy twin of :func:`fmu_src.compiled.dopri5_advance` (same control)."""
+        The numpy twin of :func:`fmu_src.kernels.dopri5_advance` (same control)."""
         t, t_end, y = self.t, self.t + h, self.y
         dt = min(self._first_step or h, h)
         k = np.empty((7, y.size))
@@ -582,29 +582,29 @@ class PlantSimulator:
                                         rtol=self.rtol)
         if self.method in ("DOPRI5", "RADAU5", "BDF5") and self.compiled:
             if u is not self._u_data_of:
-                self._u_data = _compiled.input_data(u, self.params.n_links)
+                self._u_data = _kernels.input_data(u, self.params.n_links)
                 self._u_data_of = u
             if self.method == "BDF5":
-                status, y_new, t_stop = _compiled.bdf5_advance(
+                status, y_new, t_stop = _kernels.bdf5_advance(
                     self.t, float(h), self.y, self._history, self.rtol, self.atol, self._md, self._u_data,
                     self.stats, self.max_steps, self.max_step_wall_time)
-                dt = float(self._history[2]) if status == _compiled.OK else self._first_step
+                dt = float(self._history[2]) if status == _kernels.OK else self._first_step
             elif self.method == "DOPRI5":
-                status, y_new, dt, t_stop = _compiled.dopri5_advance(
+                status, y_new, dt, t_stop = _kernels.dopri5_advance(
                     self.t, float(h), self.y, self._first_step or 0.0, self.rtol, self.atol, self._md, self._u_data,
                     self.stats, self.max_steps, self.max_step_wall_time)
             else:
-                status, y_new, dt, t_stop = _compiled.radau5_advance(
+                status, y_new, dt, t_stop = _kernels.radau5_advance(
                     self.t, float(h), self.y, self._first_step or 0.0, self.rtol, self.atol, self._md, self._u_data,
                     self.stats, self.max_steps, self.max_step_wall_time)
-            if status == _compiled.WORK_LIMIT:
+            if status == _kernels.WORK_LIMIT:
                 raise IntegrationError(self._work_limit_message(h, t_stop))
-            if status == _compiled.TIME_LIMIT:
+            if status == _kernels.TIME_LIMIT:
                 raise StepTimeout(self._time_limit_message(h, t_stop))
-            if status != _compiled.OK:
-                why = {_compiled.STEP_UNDERFLOW: f"{self.method} step size underflow at t = {t_stop:.9g} s",
-                       _compiled.NOT_POSITIVE_DEFINITE: f"mass matrix not positive definite at t = {t_stop:.9g} s",
-                       _compiled.NOT_FINITE: "non-finite state"}[status]
+            if status != _kernels.OK:
+                why = {_kernels.STEP_UNDERFLOW: f"{self.method} step size underflow at t = {t_stop:.9g} s",
+                       _kernels.NOT_POSITIVE_DEFINITE: f"mass matrix not positive definite at t = {t_stop:.9g} s",
+                       _kernels.NOT_FINITE: "non-finite state"}[status]
                 raise IntegrationError(f"integration from t = {self.t:.9g} s over h = {h:g} s failed: {why}")
             self.y, self.t, self._first_step = y_new, self.t + h, dt
             return
@@ -675,7 +675,7 @@ class PlantSimulator:
         m, q = self.model, self.q
         if self.compiled:
             tips = np.empty((self.params.n_links, 2))
-            E_kin, E_el, E_grav = _compiled.ledger_terms(self.y, self._md, tips)
+            E_kin, E_el, E_grav = _kernels.ledger_terms(self.y, self._md, tips)
             return E_kin, E_el, E_grav, tips
         return m.kinetic_energy(q, self.dq), m.elastic_energy(q), m.gravity_energy(q), m.tip_positions(q)
 

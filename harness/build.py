@@ -38,7 +38,7 @@ from fmu_src.parameters import DISCRETIZATIONS, ParameterError
 
 FMU_SRC = Path(fmu_src.__file__).resolve().parent
 #: The Python packages the FMUs import (written into resources/requirements.txt). numba
-#: compiles the plant's integrators (fmu_src.compiled); without it the plant falls back
+#: compiles the plant's integrators (fmu_src.kernels); without it the plant falls back
 #: to the numpy DOPRI5 (the same results, tens of times slower) and refuses RADAU5.
 #: threadpoolctl keeps the plant's one eigenvalue problem on one BLAS thread (optional).
 REQUIREMENTS = ("numpy>=1.24", "scipy>=1.10", "numba>=0.60", "threadpoolctl>=3.1")
@@ -238,13 +238,13 @@ _KERNELS_COMPILED = False
 
 
 def compile_kernels() -> bool:
-    """Compile every numba kernel the FMUs run (:mod:`fmu_src.compiled`) into the cache they
-    load from (:func:`fmu_src.compiled.cache_dir`, keyed by the kernels' source, so the FMUs'
+    """Compile every numba kernel the FMUs run (:mod:`fmu_src.kernels`) into the cache they
+    load from (:func:`fmu_src.kernels.cache_dir`, keyed by the kernels' source, so the FMUs'
     own copy finds it): the first ``fmi2DoStep`` in a host then loads machine code instead
     of compiling for tens of seconds. Once per process; False if numba is not available."""
     global _KERNELS_COMPILED
-    from fmu_src import compiled
-    if not compiled.AVAILABLE:
+    from fmu_src import kernels
+    if not kernels.AVAILABLE:
         return False
     if _KERNELS_COMPILED:
         return True

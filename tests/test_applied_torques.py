@@ -12,7 +12,7 @@ import shutil
 import numpy as np
 import pytest
 
-from fmu_src import compiled
+from fmu_src import kernels
 from fmu_src.controller import EnergyController
 from fmu_src.parameters import ArmParameters
 from fmu_src.plant import InterfaceSprings, PlantInputs, PlantSimulator
@@ -45,7 +45,7 @@ def _sampled_law(sim, itf):
 @pytest.mark.parametrize("method, use_compiled", [("DOPRI5", True), ("DOPRI5", False), ("BDF5", True),
                                                   ("LSODA", False)])
 def test_tau_if_is_the_step_average_of_the_springs_torques(method, use_compiled):
-    if use_compiled and not compiled.AVAILABLE:
+    if use_compiled and not kernels.AVAILABLE:
         pytest.skip("numba is not available")
     p = ArmParameters(n_links=2, n_segments=4)
     h, n_fine = 1e-3, 500

@@ -1,4 +1,4 @@
-"""The compiled kernels (fmu_src.compiled) against the numpy model, and RADAU5 against scipy.
+"""The compiled kernels (fmu_src.kernels) against the numpy model, and RADAU5 against scipy.
 
 The numba right-hand side must be the numpy one term for term; the compiled DOPRI5 must
 take the numpy twin's steps; RADAU5 and BDF5, our own implicit integrators, are checked against an
@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from fmu_src import compiled
+from fmu_src import kernels
+from fmu_src.kernels import newton
 from fmu_src.parameters import ArmParameters
 from fmu_src.plant import InterfaceSprings, IntegrationError, PlantInputs, PlantSimulator
 
-pytestmark = pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not available")
+pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba not available")
 
 
 def _random_inputs(rng, n, N, with_offset):
@@ -37,7 +38,7 @@ def test_compiled_rhs_equals_the_numpy_rhs(n, N, disc, gravity):
         u = _random_inputs(rng, n, N, with_offset=k % 2 == 1) if k % 3 else PlantInputs.zeros(n, N)
         expected = sim.rhs(0.355, y, u)
         out = np.empty_like(y)
-        assert compiled.rhs(0.355, y, out, sim._md, compiled.input_data(u, n))
+        assert kernels.rhs(0.355, y, out, sim._md, kernels.input_data(u, n))
         np.testing.assert_allclose(out, expected, rtol=1e-11, atol=1e-11 * np.max(np.abs(expected)))
 
 
@@ -45,7 +46,7 @@ def test_compiled_rhs_reports_a_singular_mass_matrix():
     sim = PlantSimulator(ArmParameters(n_links=2, n_segments=4), method="DOPRI5", compiled=True)
     y = sim.y.copy()
     y[3] = np.nan
-    assert not compiled.rhs(0.0, y, np.empty_like(y), sim._md, compiled.input_data(sim.inputs, 2))
+    assert not kernels.rhs(0.0, y, np.empty_like(y), sim._md, kernels.input_data(sim.inputs, 2))
 
 
 def _swing(method, h, steps, rtol, compiled_=True, interface=False, continued=True):
@@ -109,7 +110,7 @@ def test_implicit_methods_match_dop853_and_keep_the_ledger(h, method):
     sol = solve_ivp(lambda t, y: ref.rhs(t, y, u), (0.0, T), ref.y, method="DOP853", rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(sim.y, sol.y[:, -1], atol=2e-7)
     assert abs(sim.ledger_residual()) < 1e-7 * abs(sim.energy_ledger()["W_in"])
-    assert sim.stats[compiled.STATS.index("jacobians")] >= 1
+    assert sim.stats[kernels.STATS.index("jacobians")] >= 1
 
 
 def test_implicit_methods_are_not_bound_by_stiffness():
@@ -122,7 +123,7 @@ def test_implicit_methods_are_not_bound_by_stiffness():
         sim.reset(theta0=[0.3, -0.6], dtheta0=[1.0, -1.0])
         for _ in range(10):
             sim.advance(1e-2, PlantInputs(np.array([0.3, -0.1]), np.zeros((2, 16))))
-        steps[method] = int(sim.stats[compiled.STATS.index("steps")])
+        steps[method] = int(sim.stats[kernels.STATS.index("steps")])
     assert steps["RADAU5"] * 5 < steps["DOPRI5"], steps
     assert steps["BDF5"] * 5 < steps["DOPRI5"], steps
 
@@ -149,7 +150,7 @@ def test_radau5_starts_each_communication_step_without_a_train_of_rejections(rto
     n_steps = 50
     for k in range(n_steps):
         sim.advance(1e-2, springs((k + 1) * 1e-2))
-    stats = dict(zip(compiled.STATS, sim.stats.tolist()))
+    stats = dict(zip(kernels.STATS, sim.stats.tolist()))
     assert stats["rejected"] < 1.5 * n_steps, stats
     assert stats["steps"] > 5 * n_steps, stats  # the steps are set by the motion, not the communication
 
@@ -201,7 +202,7 @@ def test_compiled_ledger_terms_equal_the_models(n, N, disc):
         y = rng.normal(scale=0.5, size=sim.y.size)
         q, dq = y[:m.n_q], y[m.n_q:2 * m.n_q]
         tips = np.empty((n, 2))
-        E_kin, E_el, E_grav = compiled.ledger_terms(y, sim._md, tips)
+        E_kin, E_el, E_grav = kernels.ledger_terms(y, sim._md, tips)
         assert E_kin == pytest.approx(m.kinetic_energy(q, dq), rel=1e-12)
         assert E_el == pytest.approx(m.elastic_energy(q), rel=1e-12)
         assert E_grav == pytest.approx(m.gravity_energy(q), rel=1e-12, abs=1e-12)
@@ -243,8 +244,11 @@ def test_compiled_control_law_equals_the_numpy_law(n, N, disc):
 
 def test_identical_copies_of_the_kernels_share_one_cache(tmp_path):
     """An FMU carries its own copy of fmu_src, extracted to a new folder by every host: the
-    kernels' machine code is cached by the module's content, so a second copy loads what
-    the first compiled instead of compiling again (numba alone keys on the file's path)."""
+    kernels' machine code is cached by the package's content, so a second copy loads what
+    the first compiled instead of compiling again (numba alone keys on the file's path).
+    A copy that differs in any module of the package compiles afresh, even where the function
+    asked for sits in a file that did not change: its machine code has that of the kernels it
+    calls, from other files, built in (numba checks a cached function against its own file only)."""
     import os
     import shutil
     import subprocess
@@ -253,22 +257,25 @@ def test_identical_copies_of_the_kernels_share_one_cache(tmp_path):
 
     script = (
         "import sys; import numpy as np\n"
-        "from fmu_src import compiled\n"
-        "assert compiled.__file__.startswith(sys.argv[1]), compiled.__file__\n"
+        "from fmu_src import kernels\n"
+        "assert kernels.__file__.startswith(sys.argv[1]), kernels.__file__\n"
         "from fmu_src.parameters import ArmParameters\n"
         "from fmu_src.model import ArmModel\n"
         "p = ArmParameters(n_links=2, n_segments=3)\n"
-        "md = compiled.model_data(ArmModel(p), p)\n"
-        "compiled.ledger_terms(np.zeros(2 * 8 + 2 + 5), md, np.empty((2, 2)))\n"
-        "s = compiled.ledger_terms.stats\n"
+        "md = kernels.model_data(ArmModel(p), p)\n"
+        "kernels.ledger_terms(np.zeros(2 * 8 + 2 + 5), md, np.empty((2, 2)))\n"
+        "s = kernels.ledger_terms.stats\n"
         "print(len(s.cache_hits), len(s.cache_misses))\n")
     env = {"PATH": "/usr/bin:/bin", "NUMBA_CACHE_DIR": str(tmp_path / "cache"),
            "PYTHONPATH": ""}
     counts = []
-    for copy in ("first", "second"):
+    for copy in ("first", "second", "edited"):
         root = tmp_path / copy
-        shutil.copytree(Path(compiled.__file__).parent, root / "fmu_src",
+        shutil.copytree(Path(kernels.__file__).parent.parent, root / "fmu_src",
                         ignore=shutil.ignore_patterns("__pycache__"))
+        if copy == "edited":  # ledger.py as it was; chain.py, whose functions it calls, not
+            with open(root / "fmu_src" / "kernels" / "chain.py", "a") as fh:
+                fh.write("# edited\n")
         # -S: no site hooks, so the project's own install cannot shadow the copy; the packages
         # come from this interpreter's path (system, virtual-environment or user site)
         packages = [p for p in sys.path if p and os.path.isdir(p) and not os.path.isdir(os.path.join(p, "fmu_src"))]
@@ -277,7 +284,7 @@ def test_identical_copies_of_the_kernels_share_one_cache(tmp_path):
                              capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, out.stderr
         counts.append(tuple(int(x) for x in out.stdout.split()))
-    assert counts == [(0, 1), (1, 0)], counts  # (cache hits, compilations) per copy
+    assert counts == [(0, 1), (1, 0), (0, 1)], counts  # (cache hits, compilations) per copy
 
 
 @pytest.mark.parametrize("m", [3.7e3, 2.9e3 - 1.6e3j])
@@ -298,7 +305,7 @@ def test_structured_newton_solve_equals_the_dense_system(m, n, N, disc):
     K_if, C_if = rng.uniform(1e3, 1e4, n), rng.uniform(1.0, 10.0, n)
     u = PlantInputs.zeros(n, N)
     u.interface = InterfaceSprings(K_if, C_if, 0.0, np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2)))
-    ud = compiled.input_data(u, n)
+    ud = kernels.input_data(u, n)
     q, D, Jt = y[:nq], model.D, model.tip_jacobians(y[:nq])
     K = D.T @ np.diag(model.spring_b * np.cos(D @ q)) @ D + sum(K_if[i] * Jt[i].T @ Jt[i] for i in range(n))
     C = D.T @ np.diag(model.spring_c) @ D + sum(C_if[i] * Jt[i].T @ Jt[i] for i in range(n))
@@ -309,7 +316,7 @@ def test_structured_newton_solve_equals_the_dense_system(m, n, N, disc):
             yp, yn, fp, fn = y.copy(), y.copy(), np.empty(ny), np.empty(ny)
             yp[j] += d
             yn[j] -= d
-            assert compiled.rhs(0.0, yp, fp, md, ud) and compiled.rhs(0.0, yn, fn, md, ud)
+            assert kernels.rhs(0.0, yp, fp, md, ud) and kernels.rhs(0.0, yn, fn, md, ud)
             part[i] = (fp[2 * nq + i] - fn[2 * nq + i]) / (2 * d)
     E = np.eye(nq)[:, :n]
     Minv = np.linalg.inv(model.mass_matrix(q))
@@ -317,15 +324,15 @@ def test_structured_newton_solve_equals_the_dense_system(m, n, N, disc):
     J[:nq, nq:2 * nq] = np.eye(nq)
     J[nq:2 * nq, :nq], J[nq:2 * nq, nq:2 * nq], J[nq:2 * nq, 2 * nq:2 * nq + n] = -Minv @ K, -Minv @ C, -Minv @ E
     J[2 * nq:2 * nq + n, nq:2 * nq], J[2 * nq:2 * nq + n, 2 * nq:2 * nq + n] = (E * Fv).T, np.diag(Ft)
-    jd, F_real, F_complex = compiled.newton_workspace(md)
-    compiled._structured_jacobian(y, md, ud, jd)
+    jd, F_real, F_complex = newton.newton_workspace(md)
+    newton.structured_jacobian(y, md, ud, jd)
     F = F_complex if isinstance(m, complex) else F_real
-    assert compiled._newton_factor(md, jd, m, F)
+    assert newton.newton_factor(md, jd, m, F)
     dtype = complex if isinstance(m, complex) else float
     b = rng.normal(size=ny).astype(dtype)
     expected = np.linalg.solve(m * np.eye(ny) - J, b)
     x = b.copy()
-    compiled._newton_solve(md, jd, m, F, x)
+    newton.newton_solve(md, jd, m, F, x)
     np.testing.assert_allclose(x, expected, rtol=1e-9, atol=1e-10 * np.abs(expected).max())
 
 
@@ -362,13 +369,13 @@ def test_compiled_rhs_is_smooth_at_the_tolerance_scale_on_a_finely_divided_chain
     y[0], y[p.n_segments + 1] = 1.9, 2.6  # hub angles far from 0: absolute bar angles of radians
     y[nq:2 * nq] = rng.normal(0.0, 0.05, nq)
     y[nq], y[nq + p.n_segments + 1] = 1.93, -2.89
-    u = compiled.input_data(PlantInputs.zeros(2, p.n_segments), 2)
+    u = kernels.input_data(PlantInputs.zeros(2, p.n_segments), 2)
     d = rng.normal(size=ny) * (1e-11 + 1e-9 * np.abs(y))
     s = np.linspace(-1.0, 1.0, 41)
     out = np.empty(ny)
     G = []
     for sk in s:
-        assert compiled.rhs(0.0, y + sk * d, out, sim._md, u)
+        assert kernels.rhs(0.0, y + sk * d, out, sim._md, u)
         G.append(out[nq:2 * nq].copy())
     G = np.array(G)
     fit = np.polynomial.polynomial.polyfit(s, G, 2)

@@ -58,3 +58,38 @@ def test_no_import_goes_up(path):
     if here == 0:
         arms = [(line, mod) for line, mod in imports(path) if mod.split(".")[0] == "fmu_src"]
         assert not arms, f"{module_name(path)}: the engine imports the model library: {arms}"
+
+
+# ---------------------------------------------------------------- the model library, fmu_src
+FMU_SRC = HARNESS.parent / "fmu_src"
+FMU_MODULES = sorted(FMU_SRC.rglob("*.py"))
+#: What the compiled kernels may import besides each other: numerical code only (numpy, numba,
+#: math), and the standard library's os and hashlib for where their machine code is cached,
+#: time for the clock where numba is not. No FMI, no harness, not the rest of the model library:
+#: the kernels are the floor everything else stands on.
+KERNEL_IMPORTS = {"__future__", "numpy", "numba", "math", "os", "hashlib", "time"}
+#: The FMI libraries: only the FMU slaves (fmu_src.slaves) adapt the physics to them.
+FMI_LIBRARIES = {"pythonfmu", "pythonfmu3", "fmpy"}
+
+
+def test_the_kernels_import_only_numerics_and_each_other():
+    kernels = [p for p in FMU_MODULES if module_name(p).startswith("fmu_src.kernels")]
+    assert len(kernels) >= 8, kernels  # dynamics, ledger, control law, one module per integrator, ...
+    for path in kernels:
+        bad = [(line, mod) for line, mod in imports(path)
+               if not (mod.split(".")[0] in KERNEL_IMPORTS or mod == "fmu_src.kernels"
+                       or mod.startswith("fmu_src.kernels."))]
+        assert not bad, f"{module_name(path)} imports beyond numpy, numba and the kernels: {bad}"
+
+
+@pytest.mark.parametrize("path", FMU_MODULES, ids=[module_name(p) for p in FMU_MODULES])
+def test_the_model_library_knows_nothing_of_the_harness_and_its_physics_nothing_of_fmi(path):
+    name = module_name(path)
+    found = imports(path)
+    harness = [(line, mod) for line, mod in found if mod.split(".")[0] == "harness"]
+    assert not harness, f"{name} imports the harness: {harness}"
+    if not name.startswith("fmu_src.slaves"):
+        fmi = [(line, mod) for line, mod in found
+               if mod.split(".")[0] in FMI_LIBRARIES or mod.startswith("fmu_src.slaves")]
+        assert not fmi, f"{name} (physics) imports FMI or the FMU slaves: {fmi}"
+

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_src import compiled
+from fmu_src import kernels
 from fmu_src.parameters import ArmParameters
 from fmu_src.plant import (AUTO_EXPLICIT_RTOL, AUTO_EXPLICIT_STEP, InterfaceSprings, PlantInputs, PlantSimulator,
                            choose_method, highest_rate)
 
 BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
-needs_numba = pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not available")
+needs_numba = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba not available")
 
 
 @pytest.mark.parametrize("n, N, disc", [(1, 3, "paper"), (2, 6, "second-order")])
@@ -75,7 +75,7 @@ def test_auto_is_implicit_at_loose_tolerances_where_friction_sets_the_explicit_s
         sim.reset(dtheta0=[1.0, -1.5])  # the hubs sliding
         for _ in range(300):
             sim.advance(1e-3)
-        work[method] = (sim.method, int(sim.stats[compiled.STATS.index("rhs")]))
+        work[method] = (sim.method, int(sim.stats[kernels.STATS.index("rhs")]))
     assert work["auto"][0] == "BDF5", work
     assert work["auto"][1] < 0.5 * work["DOPRI5"][1], work
 
@@ -201,7 +201,7 @@ def test_bdf5_starts_on_a_finely_divided_chain_released_from_a_large_bend():
     for sim in sims.values():
         sim.advance(h)
     a, b = sims["BDF5"], sims["DOPRI5"]
-    assert a.stats[compiled.STATS.index("steps")] > 0
+    assert a.stats[kernels.STATS.index("steps")] > 0
     assert np.abs(b.y - y0)[b.n_q:2 * b.n_q].max() > 1.0  # it has moved: the comparison says something
     np.testing.assert_allclose(a.y[:2 * a.n_q], b.y[:2 * b.n_q], rtol=0, atol=1e-6 * np.abs(b.y[:2 * b.n_q]).max())
 
@@ -221,6 +221,6 @@ def test_bdf5_takes_one_newton_iteration_per_step_where_the_last_steps_contracte
         t_ref = ref.model.tip_positions(ref.q)[-1]
         err = max(err, np.linalg.norm(sim.model.tip_positions(sim.q)[-1] - t_ref))
         swing = max(swing, np.linalg.norm(t_ref - tip0))
-    st = dict(zip(compiled.STATS, sim.stats.tolist()))
+    st = dict(zip(kernels.STATS, sim.stats.tolist()))
     assert st["rhs"] / st["steps"] < 1.8, st
     assert err < 1e-6 * swing, (err, swing)

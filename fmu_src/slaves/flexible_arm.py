@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..compiled import bdf_carry_problem
+from ..kernels import bdf_carry_problem
 from ..parameters import LINK_PARAMETERS, SCALAR_PARAMETERS, ArmParameters
 from ..plant import (DEFAULT_MAX_STEP_WALL_TIME, DEFAULT_MAX_STEPS, MAX_STEPS_LIMIT, METHODS,
                            InterfaceSprings, PlantInputs, PlantSimulator)

@@ -62,7 +62,7 @@ def linearize_code(params: ArmParameters, theta0=None, phi0=None, rel_step: floa
     the inputs ``u = [tau, M]``; outputs the conjugate rates ``[dtheta, dphi]``. Unlike the
     closed form, which is positive real by the construction of its symmetric matrices, this one
     is only if the integrated dynamics are passive."""
-    from fmu_src import compiled
+    from fmu_src import kernels
     from fmu_src.plant import PlantInputs, PlantSimulator
 
     n, N = params.n_links, params.n_segments
@@ -80,7 +80,7 @@ def linearize_code(params: ArmParameters, theta0=None, phi0=None, rel_step: floa
         inputs = PlantInputs(u[:n], u[n:].reshape(n, N))
         if sim.compiled:
             out = np.empty_like(y)
-            if not compiled.rhs(0.0, y, out, sim._md, compiled.input_data(inputs, n)):
+            if not kernels.rhs(0.0, y, out, sim._md, kernels.input_data(inputs, n)):
                 raise ValueError("the mass matrix is not positive definite at the linearization point")
         else:
             out = sim.rhs(0.0, y, inputs)
