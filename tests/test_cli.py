@@ -45,17 +45,31 @@ def _bad_inputs(tmp):
     }
 
 
-def test_bad_input_gets_one_line_and_exit_code_2_never_a_traceback(tmp_path):
+def test_bad_input_gets_one_line_and_exit_code_2_never_a_traceback(tmp_path, capsys):
+    """Every case through ``harness.cli.main`` in this process (what ``python -m harness.cli`` runs
+    and exits with; an exception that escaped it would fail here as the traceback the command
+    prints), then one case of each command as a process of its own: the entry point itself."""
+    from harness.cli import main
+
     failures = []
     for case, (args, text) in _bad_inputs(tmp_path).items():
         t0 = time.perf_counter()
+        code = main(args + ["--quiet"] if args[0] != "build" else args)
+        err = capsys.readouterr().err
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        ok = (code == 2 and "Traceback" not in err and lines and lines[-1].startswith("flexarm: error:")
+              and text in err and time.perf_counter() - t0 < 60)
+        if not ok:
+            failures.append(f"{case}: exit {code}: {err[-500:]}")
+    assert not failures, "\n".join(failures)
+    cases = _bad_inputs(tmp_path)
+    for case in ("NaN step", "no segments", "verify --out is a file"):
+        args, text = cases[case]
+        t0 = time.perf_counter()
         r = run(args + ["--quiet"] if args[0] != "build" else args, timeout=120)
         lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-        ok = (r.returncode == 2 and "Traceback" not in r.stderr and lines and lines[-1].startswith("flexarm: error:")
-              and text in r.stderr and time.perf_counter() - t0 < 60)
-        if not ok:
-            failures.append(f"{case}: exit {r.returncode}: {r.stderr[-500:]}")
-    assert not failures, "\n".join(failures)
+        assert (r.returncode == 2 and "Traceback" not in r.stderr and lines and lines[-1].startswith("flexarm: error:")
+                and text in r.stderr and time.perf_counter() - t0 < 60), f"{case}: exit {r.returncode}: {r.stderr[-500:]}"
 
 
 def test_the_fast_run_of_the_readme_works_and_records_at_its_step(tmp_path):
