@@ -130,7 +130,12 @@ def test_a_foreign_system_gives_the_exact_discrete_answer_and_the_closed_form(fo
     assert s["final"]["integrator.x"] == pytest.approx(x[-1], abs=1e-12)
 
 
-def test_bad_input_is_one_line_and_exit_2(foreign_ssp, tmp_path):
+def test_bad_input_is_one_line_and_exit_2(foreign_ssp, tmp_path, capsys):
+    """Every case through ``harness.cli.main`` in this process (what ``python -m harness.cli`` runs
+    and exits with; an escaped exception fails here as the traceback the command would print),
+    then one of them and the package that is not one as commands of their own."""
+    from harness.cli import main
+
     cases = {
         "unknown element": (["--set", "sink.k=1"], "no element 'sink'"),
         "unknown variable": (["--set", "integrator.gain=1"], "has no variable 'gain'"),
@@ -146,10 +151,20 @@ def test_bad_input_is_one_line_and_exit_2(foreign_ssp, tmp_path):
     failures = []
     for case, (extra, text) in cases.items():
         args = ["--stop-time", "1", "--step", "1e-3", "--quiet", "--out", tmp_path / "bad"] + extra
-        r = flexarm("cosim", foreign_ssp, *args, timeout=120)
-        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-        if not (r.returncode == 2 and len(lines) == 1 and lines[0].startswith("flexarm: error:") and text in lines[0]):
-            failures.append(f"{case}: exit {r.returncode}: {r.stderr[-300:]}")
+        try:
+            code = main(["cosim", str(foreign_ssp), *map(str, args)])
+        except SystemExit as exc:  # what the command would exit with (the parser's own errors)
+            code = exc.code
+        err = capsys.readouterr().err
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        if not (code == 2 and len(lines) == 1 and lines[0].startswith("flexarm: error:") and text in lines[0]):
+            failures.append(f"{case}: exit {code}: {err[-300:]}")
+    extra, text = cases["unknown variable"]
+    r = flexarm("cosim", foreign_ssp, "--stop-time", "1", "--step", "1e-3", "--quiet", "--out", tmp_path / "bad",
+                *extra, timeout=120)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    if not (r.returncode == 2 and len(lines) == 1 and lines[0].startswith("flexarm: error:") and text in lines[0]):
+        failures.append(f"unknown variable, as a command: exit {r.returncode}: {r.stderr[-300:]}")
     # a package that is not one is refused by the package reader
     (tmp_path / "junk.ssp").write_text("not a zip")
     r = flexarm("cosim", tmp_path / "junk.ssp", "--step", "1e-3", "--out", tmp_path / "bad")
