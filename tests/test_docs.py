@@ -107,11 +107,8 @@ def _section(text: str, heading: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def fmus_both_versions(fmu_dir, system_2x4):
-    pytest.importorskip("pythonfmu3")
-    from harness.build import build_system
-
-    three = build_system(2, 4, "paper", fmu_dir, reuse=True, fmi_version=3)
+def fmus_both_versions(system_2x4, system_2x4_fmi3):
+    three = system_2x4_fmi3  # the session's FMI 3.0 twins, not a second build of them
     return {("plant", 2): system_2x4["plant"], ("controller", 2): system_2x4["controller"],
             ("plant", 3): three["plant"], ("controller", 3): three["controller"]}
 
