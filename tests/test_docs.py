@@ -73,7 +73,11 @@ def test_every_shell_block_is_run_here_or_by_a_named_test():
         assert (path, lines[0]) in RUN_ELSEWHERE, f"{path}: a shell block that nothing runs: {lines}"
 
 
-RUNNABLE = [(path, line) for path, info, lines in blocks() if info == "sh run" for line in lines]
+_RUN = [(path, line) for path, info, lines in blocks() if info == "sh run" for line in lines]
+#: Each distinct command once, in the order the docs give them, with every file that shows it
+#: (README.md and the guides repeat some: the same command in the same folder checks nothing more).
+RUNNABLE = [(", ".join(dict.fromkeys(p for p, ln in _RUN if ln == line)), line)
+            for line in dict.fromkeys(ln for _, ln in _RUN)]
 
 
 @pytest.fixture(scope="module")
