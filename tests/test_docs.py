@@ -73,7 +73,11 @@ def test_every_shell_block_is_run_here_or_by_a_named_test():
         assert (path, lines[0]) in RUN_ELSEWHERE, f"{path}: a shell block that nothing runs: {lines}"
 
 
-RUNNABLE = [(path, line) for path, info, lines in blocks() if info == "sh run" for line in lines]
+_RUN = [(path, line) for path, info, lines in blocks() if info == "sh run" for line in lines]
+#: Each distinct command once, in the order the docs give them, with every file that shows it
+#: (README.md and the guides repeat some: the same command in the same folder checks nothing more).
+RUNNABLE = [(", ".join(dict.fromkeys(p for p, ln in _RUN if ln == line)), line)
+            for line in dict.fromkeys(ln for _, ln in _RUN)]
 
 
 @pytest.fixture(scope="module")
@@ -107,11 +111,8 @@ def _section(text: str, heading: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def fmus_both_versions(fmu_dir, system_2x4):
-    pytest.importorskip("pythonfmu3")
-    from harness.build import build_system
-
-    three = build_system(2, 4, "paper", fmu_dir, reuse=True, fmi_version=3)
+def fmus_both_versions(system_2x4, system_2x4_fmi3):
+    three = system_2x4_fmi3  # the session's FMI 3.0 twins, not a second build of them
     return {("plant", 2): system_2x4["plant"], ("controller", 2): system_2x4["controller"],
             ("plant", 3): three["plant"], ("controller", 3): three["controller"]}
 
