@@ -214,7 +214,7 @@ def _evaluate(client, scenario, jobs, timeout):
     """Run ``jobs`` ``[(tag, settings)]`` on the cluster; ``{tag: (row, files)}`` as they finish."""
     from dask.distributed import as_completed
 
-    from harness.sweep import run_on_worker
+    from harness.sweep.runner import run_on_worker
 
     futures = {client.submit(run_on_worker, scenario, st, timeout, True, pure=False): tag for tag, st in jobs}
     out = {}
@@ -251,7 +251,8 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
     """Run the study (see the module docstring); returns ``{"rows", "gains", "wall_s", ...}``."""
     from harness.controllers import check_coupling, controller_spec
     from harness.scenarios import make_scenario
-    from harness.sweep import _shutdown_worker_runners, _start_client
+    from harness.sweep.engine import _start_client
+    from harness.sweep.runner import _shutdown_worker_runners
 
     t0 = time.perf_counter()
     controllers = list(controllers)
