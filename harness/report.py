@@ -1,9 +1,10 @@
 """The verification report: figures as PNG, the HTML page and the JSON summary of ``flexarm verify``.
 
-Kept apart from the checks (:mod:`harness.verify`), which only produce verdicts, studies and
-matplotlib figures; this module turns them into what a reader sees: one row per check with its
-criterion spelled out (value, relation, limit, a unit in words), each figure with a title and a
-caption saying what a good result looks like, and every study as a table.
+Kept apart from the checks (:mod:`harness.verify` and its sections, :mod:`harness.verify_sections`),
+which only produce verdicts, studies and matplotlib figures; this module turns them into what a
+reader sees: one row per check with its criterion spelled out (value, relation, limit, a unit in
+words), each figure with a title and a caption saying what a good result looks like, and every
+study as a table.
 """
 from __future__ import annotations
 
@@ -17,7 +18,6 @@ import time
 
 import numpy as np
 
-from harness.verification import checks as ck
 
 #: The quantities of the closed-loop convergence study with a continuum limit, and their units.
 CLOSED_LOOP_QUANTITIES = {"tip_deflection_m": ("elastic tip deflection of link 1", "m"),
@@ -407,63 +407,6 @@ def counts_axis(ax, counts) -> None:
     counts = sorted({int(n) for n in counts})
     ax.set_xticks(counts, [str(n) for n in counts])
     ax.xaxis.set_minor_formatter(NullFormatter())
-
-
-def _plant_energy_figure(results):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-    r = results["free"]
-    E = ck.stored_energy(r)
-    axes[0].plot(r["time"], (E - E[0]) / E[0])
-    axes[0].set(title="free vibration: relative energy drift", xlabel="t (s)", ylabel="(E - E0)/E0 (relative)")
-    for key in ("random", "chirp"):
-        axes[1].plot(results[key]["time"], ck.ledger_residual(results[key]), label=key)
-    axes[1].set(title="ledger residual E - E0 - (W_in - W_damp - W_fric)", xlabel="t (s)", ylabel="residual (J)")
-    axes[1].legend()
-    fig.tight_layout()
-    return _png(fig)
-
-
-def _elastica_figure(studies):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 3, figsize=(THREE_PANELS, 4))
-    ylabels = {"deflection": "|error| / L", "rotation": "|error| (rad)", "shortening": "|error| / L"}
-    for ax, q in zip(axes, ("deflection", "rotation", "shortening")):
-        for disc, style in (("paper", "-"), ("second-order", "--")):
-            el = studies[disc][0]
-            for a_i, alpha in enumerate(el["alphas"]):
-                ax.loglog(el["n_segments"], np.maximum(el[q][a_i], 1e-16), style, marker="o", ms=3,
-                          label=f"{disc}, {alpha:g}")
-        ax.set(title=f"elastica: tip {q} error", xlabel="bars per link N", ylabel=ylabels[q])
-        counts_axis(ax, studies["paper"][0]["n_segments"])
-        ax.legend(fontsize=6, ncol=2, title="P L^2/EI", title_fontsize=6)
-    fig.tight_layout()
-    return _png(fig)
-
-
-def _dynamics_figure(studies):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 3, figsize=(THREE_PANELS, 4))
-    for disc, style in (("paper", "-"), ("second-order", "--")):
-        _, bk, fr, ft = studies[disc]
-        axes[0].loglog(bk["n_segments"], bk["error"], style, marker="o", label=disc)
-        for k in range(3):
-            axes[1].loglog(fr["n_segments"], fr["error"][k], style, marker="o", ms=3, label=f"{disc}, mode {k + 1}")
-            axes[2].loglog(ft["n_segments"], ft["error"][k], style, marker="o", ms=3, label=f"{disc}, mode {k + 1}")
-    axes[0].set(title="buckling load vs Euler", xlabel="bars per link N", ylabel="relative error")
-    axes[1].set(title="frequencies, bare link", xlabel="bars per link N", ylabel="relative error")
-    axes[2].set(title="frequencies, tip mass + inertia", xlabel="bars per link N", ylabel="relative error")
-    for ax, st in zip(axes, (bk, fr, ft)):
-        counts_axis(ax, st["n_segments"])
-        ax.legend(fontsize=6)
-    fig.tight_layout()
-    return _png(fig)
 
 
 def _jsonable(x):

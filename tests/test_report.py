@@ -159,9 +159,10 @@ def real_figures():
     bar chain at N = 2, 4, 8 (the studies take a fraction of a second; drawing and rendering the
     figure a few seconds, the most of this module's time)."""
     from harness.verification.convergence import elastica_study
+    from harness.verify_sections.convergence import elastica_figure
 
     studies = {d: (elastica_study(d, (2, 4, 8)),) for d in ("paper", "second-order")}
-    return {"convergence_elastica": report._elastica_figure(studies)}
+    return {"convergence_elastica": elastica_figure(studies)}
 
 
 def stored_summary():
@@ -169,8 +170,10 @@ def stored_summary():
 
 
 def figure_keys_of_verify():
-    """Every figure key :mod:`harness.verify` files its figures under, read from its source."""
-    src = (ROOT / "harness" / "verify.py").read_text()
+    """Every figure key :mod:`harness.verify` and its sections (:mod:`harness.verify_sections`) file
+    their figures under, read from their source."""
+    src = "\n".join(p.read_text() for p in [ROOT / "harness" / "verify.py",
+                                            *sorted((ROOT / "harness" / "verify_sections").glob("*.py"))])
     keys = set(re.findall(r'figure_name="(\w+)"', src)) | set(re.findall(r'fig(?:ure)?s\["(\w+)"\]', src))
     keys |= set(re.findall(r'figs\["(\w+)"\]', src))
     return keys
