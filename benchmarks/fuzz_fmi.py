@@ -8,7 +8,7 @@ Half the sequences go to the plant (FlexibleArm_2x4), half to the controller
 hang (no answer within --timeout s), nan (a non-finite Real with fmi2OK), poisoned (the host's
 environment or signal handlers changed). Exit code 1 if any sequence was not ok.
 
-``--fmi-version 3`` fuzzes the FMI 3.0 twins instead (harness.engine.fmi3_fuzz); ``--misuse`` adds the
+``--fmi-version 3`` fuzzes the FMI 3.0 twins instead (harness.testing.fmi3_fuzz); ``--misuse`` adds the
 calls only the guard in front of their binary survives (freed and garbage handles, FMU states
 freed twice, model-exchange functions): build them without a C compiler (``FLEXARM_CC=/bin/false``)
 to see what they do to a host without it.
@@ -23,7 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from harness.build import build_controller, build_plant  # noqa: E402
-from harness.engine import fmi3_fuzz, fmi_fuzz  # noqa: E402
+from harness.testing import fmi3_fuzz, fmi_fuzz  # noqa: E402
 
 
 def main():

@@ -35,7 +35,7 @@ def system_2x4_fmi3(tmp_path_factory):
 def fmi3_fuzz_targets(tmp_path_factory, system_2x4_fmi3):
     """The FMI 3.0 twins (2x4 plant and controller) extracted for the fuzzers, each with another
     FMU (a 1x3 plant) whose states and blobs they try on it: ``{name: (folder, other folder)}``."""
-    from harness.engine.fmi3_fuzz import extracted
+    from harness.testing.fmi3_fuzz import extracted
 
     root = tmp_path_factory.mktemp("fmi3_fuzz")
     paths = system_2x4_fmi3

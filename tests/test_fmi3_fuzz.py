@@ -1,9 +1,9 @@
 """Random FMI 3.0 call sequences on both FMI 3.0 twins, each in a child process: no crash, no hang,
-no Real that is not finite after fmi3OK, the host left as it was (harness.engine.fmi3_fuzz).
+no Real that is not finite after fmi3OK, the host left as it was (harness.testing.fmi3_fuzz).
 ``benchmarks/fuzz_fmi.py --fmi-version 3`` runs more, and ``--misuse`` what only a guard could survive."""
 import pytest
 
-from harness.engine.fmi3_fuzz import campaign
+from harness.testing.fmi3_fuzz import campaign
 
 pytest.importorskip("pythonfmu3")
 

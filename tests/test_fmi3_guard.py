@@ -10,7 +10,7 @@ import zipfile
 import pytest
 
 from harness.build import build_plant
-from harness.engine.fmi3_fuzz import campaign
+from harness.testing.fmi3_fuzz import campaign
 
 pytest.importorskip("pythonfmu3")
 

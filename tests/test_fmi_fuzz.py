@@ -1,12 +1,12 @@
 """Random FMI call sequences on both FMUs, each in a child process: no crash, no hang, no NaN
-after an OK status, the host left as it was (harness.engine.fmi_fuzz). ``benchmarks/fuzz_fmi.py`` runs
+after an OK status, the host left as it was (harness.testing.fmi_fuzz). ``benchmarks/fuzz_fmi.py`` runs
 ten times as many."""
 import warnings
 
 import pytest
 
 from harness.build import GuardMissingWarning, build_plant
-from harness.engine.fmi_fuzz import OUTCOMES, campaign, extracted
+from harness.testing.fmi_fuzz import OUTCOMES, campaign, extracted
 
 SEQUENCES_PER_FMU = 100  # 200 in all
 

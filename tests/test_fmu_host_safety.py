@@ -9,7 +9,7 @@ import textwrap
 
 import pytest
 
-from harness.engine.fmi_fuzz import extracted
+from harness.testing.fmi_fuzz import extracted
 
 pytest.importorskip("pythonfmu3")
 

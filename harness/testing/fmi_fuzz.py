@@ -7,7 +7,7 @@ steps, steps that end at infinity or where they start, integer extremes, text th
 or is hostile (format directives, control characters, 100 kB) as instance names, GUIDs, resource
 locations, log categories and String values, FMU states of other instances and of another FMU,
 freed and garbage handles, damaged serialized states. :func:`run_sequence` runs one in a child process
-(``python -m harness.engine.fmi_fuzz``, raw ``ctypes`` calls on the FMU's binary, as a C host would
+(``python -m harness.testing.fmi_fuzz``, raw ``ctypes`` calls on the FMU's binary, as a C host would
 make them) with a timeout, and classifies the outcome:
 
 * ``ok``: the child ran every call and exited normally;
@@ -506,7 +506,7 @@ def run_sequence(fmu_dir, other_dir, ops: list, timeout: float = 120.0, zygote=N
     if zygote is not None:
         return zygote.run(fmu_dir, other_dir, ops, timeout)
     t0 = time.perf_counter()
-    args = [sys.executable, "-m", "harness.engine.fmi_fuzz", str(fmu_dir), str(other_dir)]
+    args = [sys.executable, "-m", "harness.testing.fmi_fuzz", str(fmu_dir), str(other_dir)]
     try:
         res = subprocess.run(args, input=json.dumps(ops), capture_output=True, text=True, timeout=timeout,
                              cwd=str(Path(__file__).resolve().parents[2]))
@@ -518,13 +518,13 @@ def run_sequence(fmu_dir, other_dir, ops: list, timeout: float = 120.0, zygote=N
 
 class Zygote:
     """A process that imports what every FMU imports once, then forks one child per sequence
-    (``python -m harness.engine.fmi_fuzz --zygote``: jobs on stdin, outcomes on stdout, a line each)."""
+    (``python -m harness.testing.fmi_fuzz --zygote``: jobs on stdin, outcomes on stdout, a line each)."""
 
     def __init__(self):
         self.proc = None
 
     def _start(self):
-        self.proc = subprocess.Popen([sys.executable, "-m", "harness.engine.fmi_fuzz", "--zygote"], stdin=subprocess.PIPE,
+        self.proc = subprocess.Popen([sys.executable, "-m", "harness.testing.fmi_fuzz", "--zygote"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, cwd=str(Path(__file__).resolve().parents[2]))
 
     def run(self, fmu_dir, other_dir, ops, timeout) -> dict:

@@ -1,7 +1,7 @@
 """Fuzzing an FMU's FMI 3.0 co-simulation interface: random call sequences, each in its own process.
 
-The FMI 3.0 counterpart of :mod:`harness.engine.fmi_fuzz` (whose child processes, outcomes and
-:class:`~harness.engine.fmi_fuzz.Zygote` it reuses): :func:`sequence` draws, from a seed, raw fmi3
+The FMI 3.0 counterpart of :mod:`harness.testing.fmi_fuzz` (whose child processes, outcomes and
+:class:`~harness.testing.fmi_fuzz.Zygote` it reuses): :func:`sequence` draws, from a seed, raw fmi3
 calls on one FMU, made by :func:`_child` with ``ctypes`` as a C host would make them. Every
 function of a co-simulation run comes in random order (after a well-formed start most of the
 time), with value references of the wrong type or none, a number of values other than the
@@ -28,7 +28,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from harness.engine.fmi_fuzz import (BAD_UTF8, MAX_STEPS, OUTCOMES, REALS, START_TIMES, STEPS, STRINGS,  # noqa: F401
+from harness.testing.fmi_fuzz import (BAD_UTF8, MAX_STEPS, OUTCOMES, REALS, START_TIMES, STEPS, STRINGS,  # noqa: F401
                                      Zygote, _classify, as_bytes, damaged_blob, extracted, host_snapshot, text_value)
 
 INTEGERS = [0, 1, 2, 3, -1, 10, 200, 2000, 20000, 2 ** 31 - 1, -2 ** 31, 2 ** 31 - 2, -2 ** 31 + 1]
@@ -421,17 +421,17 @@ def _child(fmu_dir: str, other_dir: str, ops: list) -> dict:
 
 
 class Zygote3(Zygote):
-    """:class:`harness.engine.fmi_fuzz.Zygote` running this module's child (``python -m harness.engine.fmi3_fuzz --zygote``)."""
+    """:class:`harness.testing.fmi_fuzz.Zygote` running this module's child (``python -m harness.testing.fmi3_fuzz --zygote``)."""
 
     def _start(self):
-        self.proc = subprocess.Popen([sys.executable, "-m", "harness.engine.fmi3_fuzz", "--zygote"], stdin=subprocess.PIPE,
+        self.proc = subprocess.Popen([sys.executable, "-m", "harness.testing.fmi3_fuzz", "--zygote"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, cwd=str(Path(__file__).resolve().parents[2]))
 
 
 def campaign(fmus: dict, seeds, workers: int = 2, n_ops: int = 60, timeout: float = 120.0, misuse: bool = False,
              progress=None, on_result=None) -> dict:
     """Fuzz each FMU of ``fmus`` (``{name: (extracted folder, another FMU's extracted folder)}``)
-    with every seed, as :func:`harness.engine.fmi_fuzz.campaign`. Returns ``{"counts": {fmu: {outcome: n}},
+    with every seed, as :func:`harness.testing.fmi_fuzz.campaign`. Returns ``{"counts": {fmu: {outcome: n}},
     "failures": [...], "calls": n, "seconds": wall time}``; ``on_result(fmu, seed, outcome)`` is called
     after each sequence."""
     import threading
@@ -468,7 +468,7 @@ def campaign(fmus: dict, seeds, workers: int = 2, n_ops: int = 60, timeout: floa
 
 
 def _zygote_main() -> None:
-    import harness.engine.fmi_fuzz as fmi2_fuzz
+    import harness.testing.fmi_fuzz as fmi2_fuzz
 
     try:  # what every pythonfmu3 FMU imports, once, before the forks (the FMUs' own modules
         import pythonfmu3  # noqa: F401  # are theirs: the engine knows no model library)
