@@ -6,7 +6,8 @@ and checks every argument (see the top of that file). FMI 3.0: ``native/fmi3_gua
 of pythonfmu3's export library (:mod:`harness.engine.fmi3_binary`), loads Python by itself too,
 enforces the FMI 3.0 co-simulation state machine and checks every instance and FMU state handle
 before the call reaches that library. Both compile with ``native/fmi_runtime.c``, what they
-share (loading Python in a host without it, the runtime file). The compiler is, in this order:
+share (loading Python in a host without it, the runtime file), with the FMI standard's headers
+(``native/fmi-standard/``, vendored unmodified). The compiler is, in this order:
 
 1. ``FLEXARM_CC`` (a command, e.g. ``gcc`` or ``zig cc``), if set;
 2. ``zig cc`` from the ``ziglang`` package (a dependency of flexarm), targeting glibc 2.17 so
@@ -29,14 +30,18 @@ import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent / "native"
+#: The FMI standard's own headers, vendored as published (see the README there); ``HERE`` holds our C.
+STANDARD = HERE / "fmi-standard"
 GUARD_SOURCE = HERE / "fmi2_guard.c"
 #: What both guards are compiled with (Python for a host without it, the runtime file).
 RUNTIME_SOURCE = HERE / "fmi_runtime.c"
-HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h", "fmi_runtime.h")
+HEADERS = (STANDARD / "fmi2Functions.h", STANDARD / "fmi2FunctionTypes.h", STANDARD / "fmi2TypesPlatform.h",
+           HERE / "fmi_runtime.h")
 #: ``{FMI major version: (sources, the files they include)}``
 GUARDS = {2: ((GUARD_SOURCE, RUNTIME_SOURCE), HEADERS),
-          3: ((HERE / "fmi3_guard.c", RUNTIME_SOURCE), ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h",
-                                                       "fmi3_guard_forward.h", "fmi_runtime.h"))}
+          3: ((HERE / "fmi3_guard.c", RUNTIME_SOURCE), (STANDARD / "fmi3Functions.h", STANDARD / "fmi3FunctionTypes.h",
+                                                       STANDARD / "fmi3PlatformTypes.h", HERE / "fmi3_guard_forward.h",
+                                                       HERE / "fmi_runtime.h"))}
 #: The FMI platform folder the guard is built for (None: no guard on this platform).
 FMI_PLATFORM = {("Linux", "x86_64"): "linux64", ("Linux", "aarch64"): "aarch64-linux"}.get(
     (platform.system(), platform.machine()))
@@ -105,7 +110,7 @@ def compile_c(sources, output, extra=(), compiler=None, shared=False) -> Path:
     Raises ``RuntimeError`` with the compiler's messages if it fails.
     """
     cc = list(compiler or c_compiler())
-    flags = ["-std=c11", "-O2", "-Wall", f"-I{HERE}"]
+    flags = ["-std=c11", "-O2", "-Wall", f"-I{HERE}", f"-I{STANDARD}"]
     if shared:
         # nodelete: a host that unloads the FMU (fmpy does at every fmi2FreeInstance) and loads it
         # again finds the guard's registries and the loaded model as it left them
@@ -133,7 +138,7 @@ def guard_library(fmi_version: int = 2) -> Path:
     sources, headers = GUARDS[fmi_version]
     cc = c_compiler()
     digest = hashlib.sha256()
-    for path in list(sources) + [HERE / h for h in headers]:
+    for path in list(sources) + list(headers):
         digest.update(path.read_bytes())
     digest.update(" ".join(cc[-3:] if "ziglang" in cc else cc).encode())
     out = cache_dir() / f"{sources[0].stem}-{digest.hexdigest()[:16]}.so"

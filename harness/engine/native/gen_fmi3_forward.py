@@ -24,7 +24,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-HEADER = HERE / "fmi3FunctionTypes.h"
+HEADER = HERE / "fmi-standard" / "fmi3FunctionTypes.h"
 OUTPUT = HERE / "fmi3_guard_forward.h"
 #: Written in fmi3_guard.c.
 HAND_WRITTEN = {"fmi3GetVersion", "fmi3InstantiateCoSimulation", "fmi3InstantiateModelExchange",
