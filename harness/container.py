@@ -78,7 +78,8 @@ def build_container(plant_fmu, controller_fmu, n_links: int, n_segments: int, pa
     from fmpy import read_model_description
     from fmu_manipulation_toolbox.assembly import AssemblyNode
 
-    from harness.build import keep_only_platform, system_connections
+    from harness.build import system_connections
+    from harness.fmu_binaries import keep_only_platform
     from harness.engine.native import FMI_PLATFORM
 
     if coupling not in CONTAINER_SCHEMES:

@@ -235,7 +235,7 @@ def test_a_build_without_binaries_is_refused(tmp_path):
     binaries): refused with a message, the file removed, instead of an FMU no host can load."""
     import zipfile
 
-    from harness.build import _check_binaries
+    from harness.fmu_binaries import _check_binaries
 
     fmu = tmp_path / "NoBinaries.fmu"
     with zipfile.ZipFile(fmu, "w") as z:

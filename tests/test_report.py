@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from harness import report
+from harness.plotting import tidy_log_axes
 
 DATA = Path(__file__).parent / "data"
 ROOT = Path(__file__).resolve().parent.parent
@@ -288,7 +289,7 @@ def test_log_axes_have_no_overlapping_minor_labels():
     ax2.loglog([2.5e-5, 5e-5], [1e-3, 4e-3])  # less than one decade: matplotlib labels every minor tick
     fig.canvas.draw()
     assert any(t.get_text() for t in ax2.xaxis.get_ticklabels(minor=True))  # what is being fixed
-    report.tidy_log_axes(fig)
+    tidy_log_axes(fig)
     fig.canvas.draw()
     for a in (ax, ax2):
         for axis in (a.xaxis, a.yaxis):

@@ -197,7 +197,7 @@ def heat_map(spec: SweepSpec, out_dir, metric: str, x: str, y: str):
     Returns the path, or None if there is nothing to draw."""
     import matplotlib.pyplot as plt
 
-    from harness.report import tidy_log_axes
+    from harness.plotting import tidy_log_axes
 
     fig = heat_map_figure(spec, out_dir, metric, x, y)
     if fig is None:

@@ -1,9 +1,10 @@
 """The sections of ``flexarm verify``, one module per family of checks.
 
 Each function runs one section: it takes the FMUs or the worker processes' results it needs, appends
-its :class:`harness.verification.checks.Check` verdicts to ``checks`` and returns the section's
-study (with a figure as PNG bytes under ``"figure"``). Every limit sits beside the check it bounds,
-with the reason for its value (the physics, or the method's error, or a measured regression bound).
+its :class:`harness.verification.checks.Check` verdicts to ``checks`` and returns what the report
+shows of it (mostly a study, with its figure as PNG bytes under ``"figure"``). Every limit sits
+beside the check it bounds, with the reason for its value (the physics, the method's error, or a
+measured regression bound).
 :mod:`harness.verify` runs the sections in order and writes the report.
 
 - :mod:`~harness.verify_sections.energy`: the plant FMU's energy ledger, conservation, the sign

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.report import CLOSED_LOOP_QUANTITIES, THREE_PANELS, _png, counts_axis
+from harness.plotting import THREE_PANELS, counts_axis, figure_png
+from harness.report import CLOSED_LOOP_QUANTITIES
 from harness.verification import checks as ck
 
 #: The closed loop as the segments grow (the straight scenario, interface scheme at 1e-3 s).
@@ -116,7 +117,7 @@ def closed_loop_convergence(futures, S, checks):
     axes[0].set_ylabel("|value - limit| / |limit|")
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    table["figure"] = _png(fig)
+    table["figure"] = figure_png(fig)
     return table
 
 
@@ -136,7 +137,7 @@ def elastica_figure(studies):
         counts_axis(ax, studies["paper"][0]["n_segments"])
         ax.legend(fontsize=6, ncol=2, title="P L^2/EI", title_fontsize=6)
     fig.tight_layout()
-    return _png(fig)
+    return figure_png(fig)
 
 
 def dynamics_figure(studies):
@@ -157,4 +158,4 @@ def dynamics_figure(studies):
         counts_axis(ax, st["n_segments"])
         ax.legend(fontsize=6)
     fig.tight_layout()
-    return _png(fig)
+    return figure_png(fig)

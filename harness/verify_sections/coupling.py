@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from harness.report import _png
+from harness.plotting import figure_png
 from harness.verification import checks as ck
 
 PAPER_PHI11 = {"straight": 1.2, "loop": 0.8}  # deg, the paper's Section 4 ("at most", Figs. 3 and 7)
@@ -97,7 +97,7 @@ def scenarios(futures, S, checks, step):
         ax.set(title=f"{name}: system ledger (Gauss-Seidel, h = {step:g} s)", xlabel="t [s]", ylabel="J")
         ax.legend(fontsize=8)
     fig.tight_layout()
-    out["figure"] = _png(fig)
+    out["figure"] = figure_png(fig)
     return out
 
 
@@ -138,7 +138,7 @@ def coupling_energy(futures, S, checks):
     axes[1].set(title="|coupling energy| at the end against h", xlabel="h [s]", ylabel="J")
     axes[1].legend(fontsize=8)
     fig.tight_layout()
-    table["figure"] = _png(fig)
+    table["figure"] = figure_png(fig)
     return table
 
 

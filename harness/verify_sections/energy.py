@@ -4,7 +4,7 @@ The limits are the integrator's: a tolerance of 1e-10 (conservation) or 1e-9 (ba
 summed over the run."""
 from __future__ import annotations
 
-from harness.report import _png
+from harness.plotting import figure_png
 from harness.verification import checks as ck
 from harness.verification.plant_run import chirp_inputs, piecewise_random_inputs, run_plant
 
@@ -40,4 +40,4 @@ def plant_energy_figure(results):
     axes[1].set(title="ledger residual E - E0 - (W_in - W_damp - W_fric)", xlabel="t (s)", ylabel="residual (J)")
     axes[1].legend()
     fig.tight_layout()
-    return _png(fig)
+    return figure_png(fig)

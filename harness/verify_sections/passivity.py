@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from harness.report import _png
+from harness.plotting import figure_png
 from harness.verification import checks as ck
 from harness.verify_sections.references import linear_against_mujoco
 
@@ -52,7 +52,7 @@ def linear_plant(checks):
     axes[1].axhline(0, color="k", lw=0.6)
     axes[1].set(xlabel="omega [rad/s]", title="smallest eigenvalue of G + G^H (scaled)")
     fig.tight_layout()
-    return {"configuration_theta": theta0, "modes_Hz_damping": [[f, z] for f, z in md], "figure": _png(fig)}
+    return {"configuration_theta": theta0, "modes_Hz_damping": [[f, z] for f, z in md], "figure": figure_png(fig)}
 
 
 def controller_passivity(checks, quick):
@@ -119,5 +119,5 @@ def passivity_scan(futures, checks):
         ax.set(title=f"passivity observer, {coupling} (pose held, Kc = 4e5 N/m)", xlabel="t [s]", ylabel="J")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    out["figure"] = _png(fig)
+    out["figure"] = figure_png(fig)
     return out

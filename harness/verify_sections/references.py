@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from harness.build import build_plant
-from harness.report import _png
+from harness.plotting import figure_png
 from harness.verification import checks as ck
 from harness.verification.plant_run import run_plant
 
@@ -157,7 +157,7 @@ def through_plant_fmu(fmu, S, checks):
     fig.tight_layout()
     return {"static_deflection_m": {"fmu": fmu_defl, "bar_chain": chain["deflection"], "elastica": exact},
             "first_frequency_rad_s": {"fmu_fit": float(w_fit), "fmu_peak": float(w_peak), "bar_chain": float(lib_w[0]),
-                                      "euler_bernoulli": float(eb)}, "figure": _png(fig)}
+                                      "euler_bernoulli": float(eb)}, "figure": figure_png(fig)}
 
 
 def dissipation(fmu_dir, checks):
@@ -225,7 +225,7 @@ def dissipation(fmu_dir, checks):
     fig.tight_layout()
     return {"one_bar": {"closed_form": cf, "fit": fit}, "modes": modes, "steady_friction": steady,
             "ramp": {k: ramp[k] for k in ("relative_difference", "peak_friction", "breakaway_torque", "peak_error")},
-            "presliding": {"relative_difference": pre["relative_difference"]}, "figure": _png(fig)}
+            "presliding": {"relative_difference": pre["relative_difference"]}, "figure": figure_png(fig)}
 
 
 def independent_engine(fmu_dir, checks, quick):
@@ -289,5 +289,5 @@ def independent_engine(fmu_dir, checks, quick):
         axes[1].plot(t, keep["fmu"]["phi[1,1]"] - keep["mujoco"]["phi"][:, 0, 0])
         axes[1].set(xlabel="t [s]", ylabel="rad", title="difference (plant FMU - MuJoCo)")
         fig.tight_layout()
-        out["figure"] = _png(fig)
+        out["figure"] = figure_png(fig)
     return out
