@@ -1,15 +1,15 @@
 """The verification report: figures as PNG, the HTML page and the JSON summary of ``flexarm verify``.
 
-Kept apart from the checks (:mod:`harness.verify`), which only produce verdicts, studies and
-matplotlib figures; this module turns them into what a reader sees: one row per check with its
-criterion spelled out (value, relation, limit, a unit in words), each figure with a title and a
-caption saying what a good result looks like, and every study as a table.
+Kept apart from the checks (:mod:`harness.verify` and its sections, :mod:`harness.verify_sections`),
+which only produce verdicts, studies and matplotlib figures; this module turns them into what a
+reader sees: one row per check with its criterion spelled out (value, relation, limit, a unit in
+words), each figure with a title and a caption saying what a good result looks like, and every
+study as a table.
 """
 from __future__ import annotations
 
 import base64
 import html
-import io
 import math
 import platform
 import re
@@ -17,7 +17,6 @@ import time
 
 import numpy as np
 
-from harness.verification import checks as ck
 
 #: The quantities of the closed-loop convergence study with a continuum limit, and their units.
 CLOSED_LOOP_QUANTITIES = {"tip_deflection_m": ("elastic tip deflection of link 1", "m"),
@@ -357,113 +356,6 @@ def _figures_html(figures) -> str:
                    f"<img alt='{html.escape(title)}' src='data:image/png;base64,{base64.b64encode(png).decode()}'/>"
                    f"{cap}</figure>")
     return "<h2>Figures</h2>" + "".join(out) if out else ""
-
-
-def _log_label(v, pos=None) -> str:
-    """A log axis' tick label: plain ("2", "50", "0.005") between 1e-3 and 1e4, else a power of ten."""
-    if v <= 0:
-        return ""
-    if 1e-3 <= v < 1e4:
-        return f"{v:g}"
-    e = math.floor(math.log10(v) + 1e-9)
-    m = round(v / 10.0 ** e, 6)
-    return f"$10^{{{e}}}$" if m == 1 else f"${m:g}\\times10^{{{e}}}$"
-
-
-def tidy_log_axes(fig) -> None:
-    """Readable log axes on every panel of ``fig``: no labels on minor ticks (matplotlib labels
-    them on short axes, where they overlap as "4x10^0 6x10^0"), and on an axis spanning less than
-    two decades major ticks at 1, 2 and 5 times each power of ten, so that it keeps a few labels."""
-    from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter
-
-    for ax in fig.axes:
-        for axis, scale in ((ax.xaxis, ax.get_xscale()), (ax.yaxis, ax.get_yscale())):
-            if scale != "log":
-                continue
-            lo, hi = sorted(axis.get_view_interval())
-            if lo > 0 and math.log10(hi / lo) < 2 and not isinstance(axis.get_major_locator(), FixedLocator):
-                axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
-                axis.set_major_formatter(FuncFormatter(_log_label))
-            axis.set_minor_formatter(NullFormatter())
-
-
-def _png(fig) -> bytes:
-    import matplotlib.pyplot as plt
-    tidy_log_axes(fig)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
-
-
-#: Width (in) of a figure of three panels: at the report's 100 dpi it fits a 1400 px page.
-THREE_PANELS = 13.0
-
-
-def counts_axis(ax, counts) -> None:
-    """A log x axis of counts (bars per link, N = 2, 4, 8, ...): one plain label at each count."""
-    from matplotlib.ticker import NullFormatter
-
-    counts = sorted({int(n) for n in counts})
-    ax.set_xticks(counts, [str(n) for n in counts])
-    ax.xaxis.set_minor_formatter(NullFormatter())
-
-
-def _plant_energy_figure(results):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-    r = results["free"]
-    E = ck.stored_energy(r)
-    axes[0].plot(r["time"], (E - E[0]) / E[0])
-    axes[0].set(title="free vibration: relative energy drift", xlabel="t (s)", ylabel="(E - E0)/E0 (relative)")
-    for key in ("random", "chirp"):
-        axes[1].plot(results[key]["time"], ck.ledger_residual(results[key]), label=key)
-    axes[1].set(title="ledger residual E - E0 - (W_in - W_damp - W_fric)", xlabel="t (s)", ylabel="residual (J)")
-    axes[1].legend()
-    fig.tight_layout()
-    return _png(fig)
-
-
-def _elastica_figure(studies):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 3, figsize=(THREE_PANELS, 4))
-    ylabels = {"deflection": "|error| / L", "rotation": "|error| (rad)", "shortening": "|error| / L"}
-    for ax, q in zip(axes, ("deflection", "rotation", "shortening")):
-        for disc, style in (("paper", "-"), ("second-order", "--")):
-            el = studies[disc][0]
-            for a_i, alpha in enumerate(el["alphas"]):
-                ax.loglog(el["n_segments"], np.maximum(el[q][a_i], 1e-16), style, marker="o", ms=3,
-                          label=f"{disc}, {alpha:g}")
-        ax.set(title=f"elastica: tip {q} error", xlabel="bars per link N", ylabel=ylabels[q])
-        counts_axis(ax, studies["paper"][0]["n_segments"])
-        ax.legend(fontsize=6, ncol=2, title="P L^2/EI", title_fontsize=6)
-    fig.tight_layout()
-    return _png(fig)
-
-
-def _dynamics_figure(studies):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 3, figsize=(THREE_PANELS, 4))
-    for disc, style in (("paper", "-"), ("second-order", "--")):
-        _, bk, fr, ft = studies[disc]
-        axes[0].loglog(bk["n_segments"], bk["error"], style, marker="o", label=disc)
-        for k in range(3):
-            axes[1].loglog(fr["n_segments"], fr["error"][k], style, marker="o", ms=3, label=f"{disc}, mode {k + 1}")
-            axes[2].loglog(ft["n_segments"], ft["error"][k], style, marker="o", ms=3, label=f"{disc}, mode {k + 1}")
-    axes[0].set(title="buckling load vs Euler", xlabel="bars per link N", ylabel="relative error")
-    axes[1].set(title="frequencies, bare link", xlabel="bars per link N", ylabel="relative error")
-    axes[2].set(title="frequencies, tip mass + inertia", xlabel="bars per link N", ylabel="relative error")
-    for ax, st in zip(axes, (bk, fr, ft)):
-        counts_axis(ax, st["n_segments"])
-        ax.legend(fontsize=6)
-    fig.tight_layout()
-    return _png(fig)
 
 
 def _jsonable(x):

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from harness import report
+from harness.plotting import tidy_log_axes
 
 DATA = Path(__file__).parent / "data"
 ROOT = Path(__file__).resolve().parent.parent
@@ -159,9 +160,10 @@ def real_figures():
     bar chain at N = 2, 4, 8 (the studies take a fraction of a second; drawing and rendering the
     figure a few seconds, the most of this module's time)."""
     from harness.verification.convergence import elastica_study
+    from harness.verify_sections.convergence import elastica_figure
 
     studies = {d: (elastica_study(d, (2, 4, 8)),) for d in ("paper", "second-order")}
-    return {"convergence_elastica": report._elastica_figure(studies)}
+    return {"convergence_elastica": elastica_figure(studies)}
 
 
 def stored_summary():
@@ -169,8 +171,10 @@ def stored_summary():
 
 
 def figure_keys_of_verify():
-    """Every figure key :mod:`harness.verify` files its figures under, read from its source."""
-    src = (ROOT / "harness" / "verify.py").read_text()
+    """Every figure key :mod:`harness.verify` and its sections (:mod:`harness.verify_sections`) file
+    their figures under, read from their source."""
+    src = "\n".join(p.read_text() for p in [ROOT / "harness" / "verify.py",
+                                            *sorted((ROOT / "harness" / "verify_sections").glob("*.py"))])
     keys = set(re.findall(r'figure_name="(\w+)"', src)) | set(re.findall(r'fig(?:ure)?s\["(\w+)"\]', src))
     keys |= set(re.findall(r'figs\["(\w+)"\]', src))
     return keys
@@ -285,7 +289,7 @@ def test_log_axes_have_no_overlapping_minor_labels():
     ax2.loglog([2.5e-5, 5e-5], [1e-3, 4e-3])  # less than one decade: matplotlib labels every minor tick
     fig.canvas.draw()
     assert any(t.get_text() for t in ax2.xaxis.get_ticklabels(minor=True))  # what is being fixed
-    report.tidy_log_axes(fig)
+    tidy_log_axes(fig)
     fig.canvas.draw()
     for a in (ax, ax2):
         for axis in (a.xaxis, a.yaxis):
