@@ -26,15 +26,22 @@ import math
 import sys
 import time
 import warnings
-from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import integrate as _scipy_integrate
 
 from . import kernels as _kernels
-from .friction import friction_energy, friction_terms
+from .friction import friction_terms
+from .inputs import InterfaceSprings, PlantInputs
+from .method_choice import AUTO_DENSE_LIMIT, AUTO_EXPLICIT_RTOL, AUTO_EXPLICIT_STEP, choose_method, highest_rate
 from .model import ArmModel
 from .parameters import ArmParameters
+from .plant_ledger import PlantLedger
+
+__all__ = ["AUTO_DENSE_LIMIT", "AUTO_EXPLICIT_RTOL", "AUTO_EXPLICIT_STEP", "COMPILED_ONLY", "DEFAULT_MAX_STEPS",
+           "DEFAULT_MAX_STEP_WALL_TIME", "IntegrationError", "InterfaceSprings", "MAX_STEPS_LIMIT", "METHODS",
+           "MIN_RELATIVE_STEP", "PlantInputs", "PlantSimulator", "StepTimeout", "choose_method", "highest_rate",
+           "memory_estimate"]
 
 #: Integration methods offered. ``DOPRI5``, ``BDF5`` and ``RADAU5`` are the project's
 #: own, compiled (:mod:`fmu_src.kernels`), and carry their state (step size; BDF5 also
@@ -54,26 +61,6 @@ from .parameters import ArmParameters
 METHODS = ("auto", "DOPRI5", "RADAU5", "BDF5", "LSODA", "Radau", "BDF", "DOP853", "RK45")
 #: The methods that exist only compiled (numba).
 COMPILED_ONLY = ("RADAU5", "BDF5")
-#: ``auto`` takes DOPRI5 while its stability limit, about ``3.3 / |lambda|_max``, is at least
-#: this long (s), BDF5 otherwise. Measured (2 links, tolerance 1e-8): plant alone in free
-#: vibration, sliding or not, DOPRI5 is 1.5 times faster than BDF5 at 4 segments per link
-#: (|lambda|_max = 650 1/s, limit 5e-3 s), they break even at 8 (1.1e4 1/s, 3e-4 s), BDF5 is
-#: 7 times faster at 16 (9.7e4 1/s); in the straight scenario's closed loop (interface springs,
-#: 1e-2 s steps) the 2 s take about as long with either at 4 (limit 2.4e-3 s; 0.17 to 0.19 s,
-#: though BDF5's share, 370 to 385 us per step, is 1.4 times smaller than DOPRI5's) and BDF5 is
-#: 2.4 times faster at 8 (3e-4 s).
-AUTO_EXPLICIT_STEP = 5e-4
-#: ``auto`` takes DOPRI5 only at relative tolerances tighter than this. At looser ones its step
-#: is no longer set by accuracy but by the stability of a sliding joint's friction state, and
-#: loosening the tolerance buys nothing. Measured at 2 x 4 bars (1e-3 s steps, 1 s; the
-#: straight scenario's closed loop at 1e-2 s for 2 s), DOPRI5 against BDF5: at 1e-8, free
-#: vibration 0.028 against 0.037 s, hubs sliding 0.029 against 0.025 s, closed loop 511 against
-#: 376 us per step; at 1e-7, 0.022 against 0.029, 0.047 against 0.024, 338 against 268 us; at
-#: 1e-5, 0.020 against 0.022, 0.045 against 0.020, 389 against 191 us.
-AUTO_EXPLICIT_RTOL = 1e-7
-#: Above this many coordinates ``auto`` takes BDF5 without computing eigenvalues: such a
-#: chain is always stiff (about 200 bars in all).
-AUTO_DENSE_LIMIT = 200
 
 #: The work one :meth:`PlantSimulator.advance` may do: integrator steps (accepted and
 #: rejected). A step that needs more is refused with the state unchanged, so a host that asks
@@ -94,13 +81,6 @@ MIN_RELATIVE_STEP = 1e-12
 _DP_C, _DP_A, _DP_B, _DP_E = _kernels.DP_C, _kernels.DP_A, _kernels.DP_B, _kernels.DP_E
 
 
-def _floats(a) -> list:
-    """The values of a small array (or sequence, or scalar) as a flat list of Python floats."""
-    if type(a) is np.ndarray and a.dtype == np.float64:  # the common case, cheapest
-        return a.ravel().tolist()
-    return np.ravel(np.asarray(a, float)).tolist()
-
-
 class IntegrationError(ArithmeticError):
     """The plant could not be advanced; the state is left as it was before the step."""
 
@@ -108,139 +88,6 @@ class IntegrationError(ArithmeticError):
 class StepTimeout(IntegrationError):
     """A step took longer than its wall-clock budget (``max_step_wall_time``); the state is
     left as it was before the step."""
-
-
-@dataclass
-class InterfaceSprings:
-    """Spring-dampers between every link tip and a moving anchor, integrated inside the plant.
-
-    This is how a controller made of virtual springs (like the paper's) can hand
-    its interface stiffness ``K`` (N/m) and damping ``C`` (N s/m) across instead of
-    torques held over a step: the plant then integrates the stiff element with its
-    own error control. The anchor is given by its state at time ``t0`` (s) and
-    moves with constant acceleration about it: ``a(t) = a0 + v0 (t - t0) +
-    acc (t - t0)^2 / 2``. Shapes: ``K``, ``C`` (n_links,); ``a0``, ``v0``, ``acc``
-    (n_links, 2), global frame, SI.
-
-    ``offset`` (n_links, 2) m and ``voffset`` (n_links, 2) m/s, blended out over
-    ``[t_offset, t_offset + h_offset]`` by cubic Hermite weights, are added to that
-    path. The plant sets them (see :meth:`PlantSimulator.advance`) so that the anchor
-    starts each step where the previous step left it, at the velocity it had there,
-    and ends the step on the sampled path with the sampled velocity. A path
-    re-sampled every step would jump by the sampling error (``O(h^3)``), and each jump
-    would change the springs' energy by work that nobody did; a path joined in
-    position only (a linear fade) would turn at every step, and those kinks, one per
-    communication step, shake the chain's fast modes (at 1e-2 s steps on 16 bars: 5 %
-    of the root spring's largest angle).
-    """
-
-    K: np.ndarray
-    C: np.ndarray
-    t0: float
-    a0: np.ndarray
-    v0: np.ndarray
-    acc: np.ndarray
-    offset: np.ndarray | None = None
-    t_offset: float = 0.0
-    h_offset: float = 0.0
-    voffset: np.ndarray | None = None
-
-    def _sampled_path(self, t):
-        d = t - self.t0
-        return self.a0 + self.v0 * d + 0.5 * self.acc * d * d, self.v0 + self.acc * d
-
-    def anchor(self, t):
-        """Anchor positions (m) and velocities (m/s) at ``t`` (s), each (n_links, 2)."""
-        a, da = self._sampled_path(t)
-        if self.offset is not None and self.h_offset > 0.0:
-            h = self.h_offset
-            s = (t - self.t_offset) / h
-            # Hermite basis: h00 = 1 - 3 s^2 + 2 s^3 carries the position offset, h10 = s (1 - s)^2
-            # the velocity offset; both vanish with their slopes at s = 1
-            a = a + self.offset * (1.0 - s * s * (3.0 - 2.0 * s))
-            da = da + self.offset * (6.0 * s * (s - 1.0) / h)
-            if self.voffset is not None:
-                a = a + self.voffset * (h * s * (1.0 - s) ** 2)
-                da = da + self.voffset * ((1.0 - s) * (1.0 - 3.0 * s))
-        return a, da
-
-    def continued_from(self, previous: "InterfaceSprings", t: float, h: float) -> "InterfaceSprings":
-        """These springs over the step ``[t, t + h]`` (s), with the anchor path starting
-        where ``previous``'s is at ``t``, at its velocity there (the offsets fade out by
-        ``t + h``)."""
-        (pa, pv), (sa, sv) = previous.anchor(t), self._sampled_path(t)
-        # the constructor, not dataclasses.replace: this runs every step, and replace costs more
-        return InterfaceSprings(self.K, self.C, self.t0, self.a0, self.v0, self.acc, pa - sa, float(t), float(h),
-                                pv - sv)
-
-    def to_dict(self) -> dict:
-        """Plain lists and floats (JSON-ready, exact), for an FMU state."""
-        d = {k: np.asarray(getattr(self, k), float).tolist() for k in ("K", "C", "a0", "v0", "acc")}
-        d.update(t0=float(self.t0), t_offset=float(self.t_offset), h_offset=float(self.h_offset),
-                 offset=None if self.offset is None else np.asarray(self.offset, float).tolist(),
-                 voffset=None if self.voffset is None else np.asarray(self.voffset, float).tolist())
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "InterfaceSprings":
-        arr = lambda k: None if d[k] is None else np.array(d[k], float)  # noqa: E731
-        return cls(arr("K"), arr("C"), d["t0"], arr("a0"), arr("v0"), arr("acc"), arr("offset"),
-                   d["t_offset"], d["h_offset"],
-                   None if d.get("voffset") is None else np.array(d["voffset"], float))
-
-    def active(self) -> bool:
-        return bool(np.asarray(self.K).any() or np.asarray(self.C).any())
-
-    def check_finite(self) -> None:
-        for name, arr in (("K_if", self.K), ("C_if", self.C), ("x_if/y_if", self.a0), ("vx_if/vy_if", self.v0),
-                          ("ax_if/ay_if", self.acc), ("t_if", np.array([self.t0]))):
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"input {name} is not finite")
-        for name, arr in (("K_if", self.K), ("C_if", self.C)):
-            if np.any(np.asarray(arr) < 0):
-                raise ValueError(f"input {name} = {np.asarray(arr).tolist()} must be >= 0 (a passive element)")
-
-
-@dataclass
-class PlantInputs:
-    """Inputs held over a step: joint torques ``tau`` (N m, (n_links,)), lumped
-    moments ``M`` (N m, (n_links, n_segments)), tip force ``F_tip`` (N, (2,))."""
-
-    tau: np.ndarray
-    M: np.ndarray
-    F_tip: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    interface: InterfaceSprings | None = None
-
-    @classmethod
-    def zeros(cls, n_links: int, n_segments: int) -> "PlantInputs":
-        return cls(np.zeros(n_links), np.zeros((n_links, n_segments)), np.zeros(2))
-
-    def check_finite(self) -> None:
-        """Raise ``ValueError`` naming the first NaN/inf input (contract spelling)."""
-        itf = self.interface
-        # The common case in one sum: finite (a sum of finite values that overflows falls
-        # through to the checks below, which then pass). Summed as Python floats: for
-        # arrays this small that is several times cheaper than numpy reductions.
-        arrays = [self.tau, self.M, self.F_tip]
-        if itf is not None:
-            arrays += [itf.K, itf.C, itf.a0, itf.v0, itf.acc, [itf.t0]]
-        total = sum([sum(_floats(a)) for a in arrays])
-        if math.isfinite(total) and (itf is None or (min(_floats(itf.K)) >= 0.0 and min(_floats(itf.C)) >= 0.0)):
-            return
-        for name, arr in (("tau", self.tau), ("M", self.M)):
-            a = np.asarray(arr, float)
-            if np.isfinite(a).all():  # the common case, cheap
-                continue
-            bad = np.argwhere(~np.isfinite(a))
-            if bad.size:
-                idx = ",".join(str(int(k) + 1) for k in bad[0])
-                raise ValueError(f"input {name}[{idx}] = {float(a[tuple(bad[0])])!r} is not finite")
-        for k, name in enumerate(("F_tip_x", "F_tip_y")):
-            v = float(self.F_tip[k])
-            if not np.isfinite(v):
-                raise ValueError(f"input {name} = {v!r} is not finite")
-        if self.interface is not None:
-            self.interface.check_finite()
 
 
 def memory_estimate(n_links: int, n_segments: int) -> int:
@@ -285,64 +132,9 @@ class _LsodaWorkArrays:
                     ctypes.pythonapi.Py_DecRef(obj)
 
 
-def highest_rate(model: ArmModel, q, tip_K=None, tip_C=None) -> float:
-    """The largest ``|lambda|`` (1/s) of the chain linearized at rest about ``q``:
-    eigenvalues of ``[[0, I], [-M^-1 K, -M^-1 C]]`` with the springs' stiffness and
-    Rayleigh damping, plus spring-dampers ``tip_K`` (N/m), ``tip_C`` (N s/m) (n_links,)
-    at the link tips if given (the interface springs). What limits an explicit step."""
-    M = model.mass_matrix(q)
-    K = model.stiffness_matrix(q)
-    C = model.damping_matrix()
-    if tip_K is not None or tip_C is not None:
-        J = model.tip_jacobians(q)  # (n, 2, n_q)
-        for i in range(model.n_links):
-            JJ = J[i].T @ J[i]
-            K = K + (0.0 if tip_K is None else float(tip_K[i])) * JJ
-            C = C + (0.0 if tip_C is None else float(tip_C[i])) * JJ
-    nq = model.n_q
-    with _one_blas_thread():
-        Minv = np.linalg.inv(M)
-        A = np.zeros((2 * nq, 2 * nq))
-        A[:nq, nq:] = np.eye(nq)
-        A[nq:, :nq] = -Minv @ K
-        A[nq:, nq:] = -Minv @ C
-        return float(np.abs(np.linalg.eigvals(A)).max())
-
-
-def _one_blas_thread():
-    """A context in which BLAS/LAPACK run on one thread (threadpoolctl, when installed).
-
-    These matrices are small (at most 2 x 200 rows), and a multi-threaded LAPACK whose
-    second thread waits for a core the host keeps busy is up to a hundred times slower
-    (measured: the 64-bar eigenvalue problem in 13 ms on one thread, 1.7 s on two with the
-    other core loaded)."""
-    import os
-
-    had = "KMP_DUPLICATE_LIB_OK" in os.environ
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # an environment without it: BLAS's own threading
-        import contextlib
-        return contextlib.nullcontext()
-    finally:
-        if not had:  # threadpoolctl sets it when imported: a guest leaves the host's environment alone
-            os.environ.pop("KMP_DUPLICATE_LIB_OK", None)
-    return threadpool_limits(1, user_api="blas")
-
-
-def choose_method(model: ArmModel, q, compiled: bool, tip_K=None, tip_C=None, rtol: float = 1e-8) -> str:
-    """What ``method="auto"`` integrates with at relative tolerance ``rtol``: ``DOPRI5`` for a
-    chain whose highest rate (:func:`highest_rate`) lets an explicit method take steps of at
-    least :data:`AUTO_EXPLICIT_STEP`, at tolerances tighter than :data:`AUTO_EXPLICIT_RTOL`;
-    else ``BDF5`` (``LSODA`` without numba)."""
-    if (rtol < AUTO_EXPLICIT_RTOL and model.n_q <= AUTO_DENSE_LIMIT
-            and 3.3 / highest_rate(model, q, tip_K, tip_C) >= AUTO_EXPLICIT_STEP):
-        return "DOPRI5"
-    return "BDF5" if compiled else "LSODA"
-
-
-class PlantSimulator:
-    """One arm, its state and its energy ledger.
+class PlantSimulator(PlantLedger):
+    """One arm, its state and its energy ledger (the ledger and the outputs:
+    :class:`~fmu_src.plant_ledger.PlantLedger`).
 
     Parameters
     ----------
@@ -663,93 +455,3 @@ class PlantSimulator:
         return (f"integration from t = {self.t:.9g} s over h = {h:g} s stopped at t = {t_reached:.9g} s: "
                 f"it needs more than max_steps = {self.max_steps} {self.method} steps (a smaller "
                 f"communication step, or a larger max_steps)")
-
-    # ----------------------------------------------------------------- ledger
-    def stored_energy(self, ledger: dict | None = None) -> float:
-        """``E_kin + E_el + E_fric + E_grav`` (J) at the current state (or of a given ledger)."""
-        led = self.energy_ledger() if ledger is None else ledger
-        return led["E_kin"] + led["E_el"] + led["E_fric"] + led["E_grav"]
-
-    def _energies_and_tips(self):
-        """``(E_kin, E_el, E_grav, tips (n_links, 2))`` at the current state."""
-        m, q = self.model, self.q
-        if self.compiled:
-            tips = np.empty((self.params.n_links, 2))
-            E_kin, E_el, E_grav = _kernels.ledger_terms(self.y, self._md, tips)
-            return E_kin, E_el, E_grav, tips
-        return m.kinetic_energy(q, self.dq), m.elastic_energy(q), m.gravity_energy(q), m.tip_positions(q)
-
-    def tips_and_ledger(self):
-        """``(tips (n_links, 2) m, energy_ledger())`` at the current state, in one pass."""
-        terms = self._energies_and_tips()
-        return terms[3], self.energy_ledger(terms)
-
-    def energy_ledger(self, _terms=None) -> dict:
-        """The contract's ledger at the current state (J)."""
-        p = self.params
-        E_kin, E_el, E_grav, tips = self._energies_and_tips() if _terms is None else _terms
-        w = self.y[self._i_w:]
-        return {
-            "E_kin": E_kin,
-            "E_el": E_el,
-            "E_fric": friction_energy(self.tau_f, p.k_f),
-            "E_grav": E_grav,
-            "W_in": float(w[0]),
-            "W_damp": float(w[1]),
-            "W_fric": float(w[2]),
-            "U_if": self.interface_energy(tips),
-            "W_if_ref": float(w[3]),
-            "W_if_damp": float(w[4]),
-        }
-
-    def interface_energy(self, tips=None) -> float:
-        """Energy in the interface springs (J) at the current state and time: with the
-        anchors where the last step left them (where the next one starts), or, before
-        the first step, where the inputs put them."""
-        itf = self.anchor_path if self.anchor_path is not None else self.inputs.interface
-        if itf is None or not itf.active():
-            return 0.0
-        pos = self.model.tip_positions(self.q) if tips is None else tips
-        a, _ = itf.anchor(self.t)
-        d = pos - a
-        return 0.5 * float(itf.K @ (d * d).sum(axis=1))
-
-    def ledger_residual(self) -> float:
-        """``E(t) - E(0) - (W_in - W_damp - W_fric)`` (J); zero up to the tolerance."""
-        led = self.energy_ledger()
-        return self.stored_energy(led) - self.E0 - (led["W_in"] - led["W_damp"] - led["W_fric"])
-
-    # ---------------------------------------------------------------- outputs
-    def interface_torques(self):
-        """``(tau_if (n_links,), M_if (n_links, n_segments))`` (N m): the joint torques and lumped
-        moments the interface springs applied, averaged over the last step (impulse / step);
-        zero before the first step and without interface springs.
-
-        They are the inputs ``tau`` and ``M`` that would do the same work on the arm as the
-        springs' tip forces (``sum_i J_i^T f_i``, mapped as the controller maps its law:
-        ``M_ij = sum_{k>=j} Q_Phi_ik``)."""
-        n, N = self.params.n_links, self.params.n_segments
-        Qz = np.zeros(self.n_q)
-        Qz[n:] = self.interface_average
-        Q = self.model.T.T @ Qz
-        Q_Phi = Q[n:].reshape(n, N)
-        return Q[:n].copy(), np.cumsum(Q_Phi[:, ::-1], axis=1)[:, ::-1].copy()
-
-    def outputs(self) -> dict:
-        """Every contract output at the current state, as arrays (SI units)."""
-        m, p = self.model, self.params
-        n = p.n_links
-        q, dq = self.q, self.dq
-        tips, ledger = self.tips_and_ledger()
-        out = {
-            "theta": q[:n].copy(),
-            "dtheta": dq[:n].copy(),
-            "phi": m.spring_angles(q),
-            "dphi": m.spring_angles(dq),
-            "x_tip": tips[:, 0],
-            "y_tip": tips[:, 1],
-            "tau_f": self.tau_f.copy(),
-        }
-        out["tau_if"], out["M_if"] = self.interface_torques()
-        out.update(ledger)
-        return out

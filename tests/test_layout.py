@@ -70,6 +70,9 @@ FMU_MODULES = sorted(FMU_SRC.rglob("*.py"))
 KERNEL_IMPORTS = {"__future__", "numpy", "numba", "math", "os", "hashlib", "time"}
 #: The FMI libraries: only the FMU slaves (fmu_src.slaves) adapt the physics to them.
 FMI_LIBRARIES = {"pythonfmu", "pythonfmu3", "fmpy"}
+#: Modules of fmu_src longer than LINE_CEILING, each with the reason it stays whole (none now).
+LONG_MODULES: dict[str, str] = {}
+LINE_CEILING = 500
 
 
 def test_the_kernels_import_only_numerics_and_each_other():
@@ -93,3 +96,10 @@ def test_the_model_library_knows_nothing_of_the_harness_and_its_physics_nothing_
                if mod.split(".")[0] in FMI_LIBRARIES or mod.startswith("fmu_src.slaves")]
         assert not fmi, f"{name} (physics) imports FMI or the FMU slaves: {fmi}"
 
+
+def test_model_library_modules_are_a_screen_or_two():
+    lengths = {module_name(p): len(p.read_text().splitlines()) for p in FMU_MODULES}
+    long = {k: v for k, v in lengths.items() if v > LINE_CEILING and k not in LONG_MODULES}
+    assert not long, f"modules over {LINE_CEILING} lines (split them, or say in LONG_MODULES why not): {long}"
+    stale = {k for k in LONG_MODULES if lengths.get(k, 0) <= LINE_CEILING}
+    assert not stale, f"LONG_MODULES lists modules that are no longer long: {stale}"

@@ -13,7 +13,8 @@ from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 
-from ._fmi import UNITS, _never_raises, _none, _values, index_names
+from ._guard import _never_raises, _none, _values
+from ._variables import UNITS, index_names
 
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
               "output": Fmi2Causality.output}

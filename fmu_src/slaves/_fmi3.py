@@ -27,7 +27,8 @@ from pythonfmu3 import Fmi3Causality, Fmi3Slave, Fmi3Variability, Float64, Int32
 from pythonfmu3.unit import Unit
 from pythonfmu3.variables import Dimension
 
-from ._fmi import UNITS, Status, _never_raises, _none, _reported, _values
+from ._guard import Status, _never_raises, _none, _reported, _values
+from ._variables import UNITS
 
 
 def _reports_values(method):
@@ -117,7 +118,7 @@ class Fmi3Adapter(Fmi3Slave):
         return [(v.value_reference, np.arange(int(np.prod(shape))) if shape else 0)]
 
     def _register_real_elements(self, name, causality, unit, description, shape):
-        from ._fmi import index_names
+        from ._variables import index_names
 
         out = []
         for flat, (fmi_name, idx) in enumerate(index_names(name, shape)):
