@@ -234,46 +234,44 @@ def install_guard(fmu: Path) -> bool:
     return True
 
 
-_KERNELS_COMPILED = False
+#: The embedded model libraries (``fmu_src_<hash>``) whose kernels this process has compiled.
+_KERNELS_COMPILED: set = set()
 
 
-def compile_kernels() -> bool:
-    """Compile every numba kernel the FMUs run (:mod:`fmu_src.kernels`) into the cache they
-    load from (:func:`fmu_src.kernels.cache_dir`, keyed by the kernels' source, so the FMUs'
-    own copy finds it): the first ``fmi2DoStep`` in a host then loads machine code instead
-    of compiling for tens of seconds. Once per process; False if numba is not available."""
-    global _KERNELS_COMPILED
-    from fmu_src import kernels
-    if not kernels.AVAILABLE:
-        return False
-    if _KERNELS_COMPILED:
+def compile_kernels(model_code: Path) -> bool:
+    """Compile every numba kernel an FMU runs into the cache it loads from: those of its own
+    copy of the model library, ``model_code`` (``.../fmu_src_<hash>``), imported under that name
+    (:func:`fmu_src.precompile.compile_kernels`). numba's cached machine code names the module
+    it was compiled in, and numba imports that module when it loads the code: compiled as
+    ``fmu_src``, the FMU would need the host's own ``fmu_src`` (and fail to instantiate where
+    there is none). The cache is keyed by the kernels' source and package name
+    (:func:`fmu_src.kernels.cache_dir`), so the FMU's copy finds it: the first ``fmi2DoStep`` in
+    a host then loads machine code instead of compiling for tens of seconds. Once per package
+    and process; False if numba is not available."""
+    import importlib
+
+    model_code = Path(model_code)
+    name = model_code.name
+    if name in _KERNELS_COMPILED:
         return True
-    import numpy as np
-
-    from fmu_src.controller import EnergyController
-    from fmu_src.parameters import ArmParameters
-    from fmu_src.plant import InterfaceSprings, PlantInputs, PlantSimulator
-    from fmu_src.trajectory import STRAIGHT, Trajectory
-
-    p = ArmParameters(n_links=2, n_segments=2)
-    springs = InterfaceSprings(K=np.full(2, 1e3), C=np.full(2, 1.0), t0=0.0, a0=np.zeros((2, 2)),
-                               v0=np.zeros((2, 2)), acc=np.zeros((2, 2)))
-    for method in ("DOPRI5", "BDF5", "RADAU5"):
-        sim = PlantSimulator(p, method=method)
-        sim.advance(1e-3)
-        sim.advance(1e-3, PlantInputs(np.zeros(2), np.zeros((2, 2)), np.zeros(2), springs))
-        sim.stored_energy()
-    law = EnergyController(PlantSimulator(p).model, 4e5, 0.0, Trajectory(STRAIGHT, p.L, T_task=2.0))
-    law.actions(np.zeros(2), np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2)), 0.0)
-    _KERNELS_COMPILED = True
-    return True
+    # a package of this name imported before (another build's copy, since deleted) is found here
+    for mod_name, module in list(sys.modules.items()):
+        if (mod_name == name or mod_name.startswith(name + ".")) and hasattr(module, "__path__"):
+            module.__path__[:] = [str(model_code.parent.joinpath(*mod_name.split(".")))]
+    sys.path.insert(0, str(model_code.parent))
+    try:
+        compiled = importlib.import_module(f"{name}.precompile").compile_kernels()
+    finally:
+        sys.path.remove(str(model_code.parent))
+    if compiled:
+        _KERNELS_COMPILED.add(name)
+    return compiled
 
 
 def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -> Path:
     """Build ``<script_name>.fmu`` into ``out_dir`` from the slave ``script``: pythonfmu (FMI 2.0,
     then the FMI guard as its binary) or pythonfmu3 (FMI 3.0, then the FMI 3.0 guard as its binary,
     in front of pythonfmu3's export library as :mod:`harness.engine.fmi3_binary` rebuilds it)."""
-    compile_kernels()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if fmi_version == 3:
@@ -292,6 +290,7 @@ def _build(script_name: str, script: str, out_dir: Path, fmi_version: int = 2) -
         # The builders print nothing useful on success; keep the CLI quiet. pythonfmu3 names the
         # file after the model identifier (the model name): built apart, then moved.
         model_code = _embedded_copy(Path(tmp))  # beside the script: the builder imports it
+        compile_kernels(model_code)
         with contextlib.redirect_stdout(io.StringIO()):
             built = builder.FmuBuilder.build_FMU(src, dest=dest if fmi_version == 2 else Path(tmp) / "out",
                                                  project_files=[model_code, req])

@@ -146,6 +146,28 @@ def test_a_fresh_fmus_first_step_in_a_new_process_is_fast(fmu_dir, integrator):
     assert r["first_step_s"] < 2.0, r
 
 
+@needs_numba
+def test_a_fresh_fmu_runs_its_cached_kernels_in_a_host_without_flexarm(plant_2x4):
+    """numba's cached machine code names the module it was compiled in and imports it when it
+    loads the code: the build compiles the FMU's own embedded copy (``fmu_src_<hash>``), so a
+    host in which ``fmu_src`` cannot be imported at all (``-S``: not even the project's own
+    install; only this interpreter's packages) instantiates the FMU and loads its kernels from
+    the cache (a cache written by ``fmu_src`` itself made instantiation fail there: "No module
+    named 'fmu_src'")."""
+    packages = [p for p in sys.path if p and os.path.isdir(p) and not os.path.isdir(os.path.join(p, "fmu_src"))]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(packages)}
+    probe = ("import sys, json, runpy\n"
+             "try:\n    import fmu_src\nexcept ImportError:\n    pass\nelse:\n    sys.exit('fmu_src is importable')\n"
+             f"sys.path.insert(0, {str(BENCH)!r})\n"
+             "from first_step import first_step\n"
+             "print(json.dumps(first_step(sys.argv[1], None, 20)))\n")
+    res = subprocess.run([sys.executable, "-S", "-c", probe, str(plant_2x4)], capture_output=True, text=True,
+                         timeout=120, env=env, cwd=os.path.dirname(str(plant_2x4)))
+    assert res.returncode == 0, res.stderr[-2000:]
+    r = json.loads(res.stdout.strip().splitlines()[-1])
+    assert r["first_step_s"] < 2.0, r
+
+
 def test_the_auto_choice_runs_its_eigenvalue_problem_on_one_blas_thread(monkeypatch):
     """A multi-threaded LAPACK whose second thread waits for a core the host keeps busy took
     1.7 s for the 64-bar problem (13 ms on one thread): the plant asks for one."""

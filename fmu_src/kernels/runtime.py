@@ -23,8 +23,9 @@ def _no_jit(*args, **kwargs):
 
 
 def cache_dir() -> str:
-    """Where the machine code of the kernels is kept: a folder named by the hash of the
-    source of every module of this package (their names and contents), under
+    """Where the machine code of the kernels is kept: a folder named by the hash of the name
+    this package is imported by (``fmu_src.kernels``, or an FMU's ``fmu_src_<hash>.kernels``)
+    and of the source of every module of it (their names and contents), under
     ``$NUMBA_CACHE_DIR`` if set, else the user's cache (``$XDG_CACHE_HOME`` or ``~/.cache``)
     ``/flexarm/numba``.
 
@@ -34,8 +35,11 @@ def cache_dir() -> str:
     instantiation and 3.4 s at the first step for the plant, 1.7 s for the controller).
     Keyed by content, every identical copy shares one cache. The whole package is hashed,
     not each file: numba checks a cached function against its own file only, and a kernel
-    has the machine code of the kernels it calls, from other files of the package, built in."""
-    digest = hashlib.sha256()
+    has the machine code of the kernels it calls, from other files of the package, built in.
+    The name, because numba's cached code names the module it was compiled in and numba imports
+    that module when it loads the code: an FMU's copy must not load what the library compiled
+    as ``fmu_src`` (it would import the host's ``fmu_src``, and fail where there is none)."""
+    digest = hashlib.sha256(__name__.encode() + b"\0")
     for name in sorted(f for f in os.listdir(_HERE) if f.endswith(".py")):
         with open(os.path.join(_HERE, name), "rb") as fh:
             digest.update(name.encode() + b"\0" + fh.read() + b"\0")
