@@ -172,7 +172,7 @@ def test_each_family_of_checks_stands_alone(path):
     assert not other, f"{name} may import {sorted(SECTIONS[here]) or 'no other family'}, not {other}"
 
 
-#: The most lines of a module of ours: about what a reader holds in mind at once.
+#: The most lines of a module of ours (harness and fmu_src): about what a reader holds in mind at once.
 MAX_LINES = 500
 #: Longer modules, each with the reason it stays whole.
 LONG_MODULES = {
@@ -185,7 +185,7 @@ LONG_MODULES = {
 
 def test_no_module_is_longer_than_a_reader_holds_in_mind():
     root = HARNESS.parent
-    long = {p.relative_to(root).as_posix(): len(p.read_text().splitlines()) for p in MODULES}
+    long = {p.relative_to(root).as_posix(): len(p.read_text().splitlines()) for p in MODULES + FMU_MODULES}
     long = {p: n for p, n in long.items() if n > MAX_LINES}
     unlisted = {p: n for p, n in long.items() if p not in LONG_MODULES}
     assert not unlisted, (f"modules over {MAX_LINES} lines: {unlisted}; split them along a seam, or list one in "
