@@ -32,9 +32,7 @@ import time
 
 import numpy as np
 
-from fmu_src.controller import EnergyController
-from fmu_src.plant import PlantSimulator
-from fmu_src.trajectory import Trajectory
+from fmu_src.compiled import STATS
 from harness.verification import checks as ck
 from harness.build import build_system
 from harness.engine.master import cosimulate
@@ -44,17 +42,19 @@ from harness.scenarios import DEFAULT_STEP, SCHEMES, energy_monitor, make_scenar
 class _Timer:
     """Wraps a method of the model library to accumulate its wall time.
 
-    The FMUs run in this process and import the host's ``fmu_src`` when it is
-    importable (see the README), so wrapping the library's classes here times
-    exactly what happens inside the FMUs' doStep calls.
+    The FMUs run in this process and import the model library they carry under the name
+    ``harness.build.embedded_package()`` gives it; :func:`embedded_library` imports the host's
+    identical sources under that name first, so that the FMUs use those very modules and
+    wrapping their classes times exactly what happens inside the FMUs' doStep calls.
     """
 
     def __init__(self, cls, name):
         self.cls, self.name, self.orig = cls, name, getattr(cls, name)
-        self.total, self.calls = 0.0, 0
+        self.total, self.calls, self.last = 0.0, 0, None
         timer = self
 
         def wrapped(*args, **kwargs):
+            timer.last = args[0]  # the instance (its counters are read after the run)
             a = time.perf_counter()
             try:
                 return timer.orig(*args, **kwargs)
@@ -65,6 +65,27 @@ class _Timer:
 
     def restore(self):
         setattr(self.cls, self.name, self.orig)
+
+
+def embedded_library():
+    """The modules ``plant``, ``controller`` and ``trajectory`` of the model library under the
+    name the FMUs built from this ``fmu_src`` import it by (its sources' hash,
+    :func:`harness.build.embedded_package`), imported from the host's sources if no FMU has
+    imported them yet: the FMUs then find them in ``sys.modules`` and run them."""
+    import importlib
+    import importlib.util
+    import sys
+
+    from harness.build import FMU_SRC, embedded_package
+
+    name = embedded_package()
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, FMU_SRC / "__init__.py",
+                                                      submodule_search_locations=[str(FMU_SRC)])
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return tuple(importlib.import_module(f"{name}.{m}") for m in ("plant", "controller", "trajectory"))
 
 
 def main(argv=None):
@@ -97,12 +118,13 @@ def main(argv=None):
         kind, base = SCHEMES[args.coupling]
         ssp = build_system(2, sc.n_segments, sc.discretization, tmp, plant_parameters=params["plant"],
                            controller_parameters=params["controller"], stop_time=sc.stop_time, kind=kind)["ssp"]
+        plant, controller, trajectory = embedded_library()
         walls = []
         for _ in range(max(1, args.repeat)):
             timings = {}
-            t_plant = _Timer(PlantSimulator, "advance")
-            t_ctrl = _Timer(EnergyController, "actions")
-            t_traj = _Timer(Trajectory, "desired_state")
+            t_plant = _Timer(plant.PlantSimulator, "advance")
+            t_ctrl = _Timer(controller.EnergyController, "actions")
+            t_traj = _Timer(trajectory.Trajectory, "desired_state")
             try:
                 # Each run starts from a collected heap, as a fresh process would: otherwise the
                 # garbage of earlier runs triggers a full collection (about 40 ms here, with
@@ -128,8 +150,8 @@ def main(argv=None):
             tight_result = cosimulate(ref_ssp, args.stop_time, args.step, coupling=base,
                                       output_interval=max(1e-3, args.step))
     if t_plant.calls < n_steps:
-        raise SystemExit("the FMUs did not use this process's fmu_src: install the project "
-                         "(pip install -e .) so the split can be measured")
+        raise SystemExit("the FMUs did not run the model library this process imported under their "
+                         "package's name, so the split cannot be measured")
     plant_step, ctrl_step = t_plant.total / n_steps, (t_ctrl.total + t_traj.total) / n_steps
     per_step = wall_fmu / n_steps
     fmu_plant = timings["doStep plant"] / n_steps
@@ -157,7 +179,9 @@ def main(argv=None):
     print(f"  monolithic reference (LSODA)   : {wall_ref:8.2f} s wall  ({wall_ref / args.stop_time:.2f} x real time)")
     print(f"  ratio FMUs / reference         : {wall_fmu / wall_ref:8.2f}")
     print(f"  per macro step                 : {1e6 * per_step:8.1f} us")
-    print(f"    plant integration            : {1e6 * plant_step:8.1f} us")
+    sim = t_plant.last
+    work = ", ".join(f"{v / n_steps:.1f} {k}" for k, v in zip(STATS, sim.stats) if v)
+    print(f"    plant integration            : {1e6 * plant_step:8.1f} us ({sim.method}, per macro step: {work})")
     print(f"    controller law, trajectory   : {1e6 * ctrl_step:8.1f} us")
     print(f"    FMI overhead                 : {1e6 * fmi_overhead:8.1f} us "
           f"(doStep plant {1e6 * (fmu_plant - plant_step):.1f}, doStep controller "

@@ -11,8 +11,11 @@
 * ``release``: the motions that make an arm highly flexible. The plant FMU with its defaults,
   2 links, second-order, link 1 released from a uniform bend of 0.02 rad per spring (0.32 rad
   at the tip of 16 bars, 1.28 at 64) and of 0.005 rad, link 2 straight, so that the hubs slide;
-  friction on and off; communication step 1e-3 s, the first 0.2 s. For each case: the FMU's
-  wall time per simulated second of the stepping; the work of the same integration in the plant
+  friction on and off; beside them the small bend of ``plant`` (both links, tip rotation 5e-3
+  rad, friction on) over the same time; communication step 1e-3 s, the first 0.2 s. For each
+  case: the FMU's wall time per simulated second of the stepping, and for the release from 0.02
+  rad per spring with the friction on, whether it meets its target (:data:`RELEASE_TARGETS`,
+  s per simulated s on a quiet machine); the work of the same integration in the plant
   library (right-hand sides, steps, rejected steps, Newton iterations and failures, Jacobians
   and factorizations per simulated second: ``PlantSimulator.stats``); and its accuracy, the
   largest distance of the last tip from the same FMU run at tolerance ``--release-ref-tolerance``
@@ -74,7 +77,7 @@ def plant_fmu(segments, stop_time: float = 1.0, build_dir=None) -> list:
     with tempfile.TemporaryDirectory(prefix="flexarm_scale_") as tmp:
         for N in segments:
             fmu = build_plant(2, N, "second-order", build_dir or tmp)
-            phi0 = bend(2, N, 5e-3)
+            phi0 = bend(2, N, SMALL_BEND)
             start = {f"phi0[{i + 1},{j + 1}]": float(phi0[i, j]) for i in range(2) for j in range(N)}
             with FMUInstance(fmu, "scale") as f:
                 f.initialize(start)
@@ -90,13 +93,31 @@ def plant_fmu(segments, stop_time: float = 1.0, build_dir=None) -> list:
 
 
 # ------------------------------------------------------------------ large bends, sliding hubs
-RELEASE_CASES = ((0.02, True), (0.02, False), (0.005, True))  # (rad per spring of link 1, friction)
+#: The cases of ``release``: (label, rad per spring of link 1 or None for the small bend of
+#: ``plant`` on both links, friction on).
+RELEASE_CASES = (("0.02 rad/spring", 0.02, True), ("0.02 rad/spring", 0.02, False),
+                 ("0.005 rad/spring", 0.005, True), ("small bend", None, True))
+#: Wall time per simulated second (quiet machine) the release from 0.02 rad per spring with the
+#: friction on is to stay within, by bars per link.
+RELEASE_TARGETS = {16: 0.15, 64: 0.8, 256: 5.0}
+#: The small bend: tip rotation (rad) of each link's linear cantilever shape (as ``plant``).
+SMALL_BEND = 5e-3
 
 
-def release_start(N: int, bend: float, friction: bool) -> dict:
-    """FMU start values: link 1 bent ``bend`` rad at every spring, link 2 straight; ``k_f`` 0
-    switches the friction off."""
-    start = {f"phi0[1,{j + 1}]": float(bend) for j in range(N)}
+def release_phi0(N: int, per_spring) -> np.ndarray:
+    """Spring angles (2, N) of a release case: link 1 bent ``per_spring`` rad at every spring
+    and link 2 straight, or (``per_spring`` None) both links in the small bend of ``plant``."""
+    if per_spring is None:
+        return bend(2, N, SMALL_BEND)
+    phi0 = np.zeros((2, N))
+    phi0[0] = per_spring
+    return phi0
+
+
+def release_start(N: int, per_spring, friction: bool) -> dict:
+    """FMU start values of :func:`release_phi0`; ``k_f`` 0 switches the friction off."""
+    phi0 = release_phi0(N, per_spring)
+    start = {f"phi0[{i + 1},{j + 1}]": float(phi0[i, j]) for i in range(2) for j in range(N) if phi0[i, j] != 0.0}
     if not friction:
         start.update({"k_f[1]": 0.0, "k_f[2]": 0.0})
     return start
@@ -125,16 +146,14 @@ def _fmu_release(fmu, start: dict, stop_time: float, tolerance=None):
         return time.perf_counter() - t0, np.array(tips), None
 
 
-def _library_release(N: int, bend: float, friction: bool, stop_time: float) -> tuple:
+def _library_release(N: int, per_spring, friction: bool, stop_time: float) -> tuple:
     """The same integration in the plant library with the FMU's defaults: (method, counts per s)."""
     from fmu_src import compiled
 
     kw = {} if friction else {"k_f": [0.0, 0.0]}
     params = ArmParameters(n_links=2, n_segments=N, discretization="second-order", **kw)
     sim = PlantSimulator(params, rtol=1e-8, atol=1e-10, method="auto")
-    phi0 = np.zeros((2, N))
-    phi0[0] = bend
-    sim.reset(phi0=phi0)
+    sim.reset(phi0=release_phi0(N, per_spring))
     u = PlantInputs.zeros(2, N)
     try:
         for _ in range(int(round(stop_time / COMM))):
@@ -152,21 +171,26 @@ def release(segments, stop_time: float = 0.2, ref_tolerance: float = 1e-10, buil
         for N in segments:
             fmu = build_plant(2, N, "second-order", build_dir or tmp)
             _fmu_release(fmu, release_start(N, 0.0, True), 2 * COMM)  # loads the compiled kernels
-            for bend, friction in RELEASE_CASES:
-                start = release_start(N, bend, friction)
+            for label, per_spring, friction in RELEASE_CASES:
+                start = release_start(N, per_spring, friction)
                 wall, tips, failed = _fmu_release(fmu, start, stop_time)
-                method, counts = _library_release(N, bend, friction, stop_time)
+                method, counts = _library_release(N, per_spring, friction, stop_time)
                 ref_wall, ref, ref_failed = _fmu_release(fmu, start, stop_time, ref_tolerance)
                 err = _error(tips, ref) if failed is None and ref_failed is None else float("nan")
-                row = {"N": N, "bend_rad_per_spring": bend, "friction": friction, "s_per_s": wall / stop_time,
-                       "failed": failed, "method": method, "counts_per_s": counts, "tip_error_rel_swing": err,
-                       "ref_tolerance": ref_tolerance, "ref_s_per_s": ref_wall / stop_time, "ref_failed": ref_failed}
+                target = RELEASE_TARGETS.get(N) if (per_spring, friction) == (0.02, True) else None
+                row = {"N": N, "case": label, "bend_rad_per_spring": per_spring, "friction": friction,
+                       "s_per_s": wall / stop_time, "target_s_per_s": target, "failed": failed, "method": method,
+                       "counts_per_s": counts, "tip_error_rel_swing": err, "ref_tolerance": ref_tolerance,
+                       "ref_s_per_s": ref_wall / stop_time, "ref_failed": ref_failed}
                 rows.append(row)
                 c = counts
-                print(f"release 2x{N:<4d} {bend:g} rad/spring, friction {'on ' if friction else 'off'}: "
-                      f"{row['s_per_s']:7.3f} s per simulated s ({method}; per simulated s: {c['rhs']:.0f} rhs, "
-                      f"{c['steps']:.0f} steps, {c['rejected']:.0f} rejected, {c.get('newton_iterations', float('nan')):.0f} Newton "
-                      f"iterations, {c.get('newton_failures', float('nan')):.0f} failed, {c['factorizations']:.0f} factorizations); "
+                goal = "" if target is None else (f" (target {target:g}: "
+                                                  f"{'met' if row['s_per_s'] <= target else 'NOT met'})")
+                print(f"release 2x{N:<4d} {label}, friction {'on ' if friction else 'off'}: "
+                      f"{row['s_per_s']:7.3f} s per simulated s{goal} ({method}; per simulated s: {c['rhs']:.0f} rhs, "
+                      f"{c['steps']:.0f} steps, {c['rejected']:.0f} rejected, {c['newton_iterations']:.0f} Newton "
+                      f"iterations, {c['newton_failures']:.0f} failed, {c['jacobians']:.0f} Jacobians, "
+                      f"{c['factorizations']:.0f} factorizations); "
                       f"tip {err:.1e} of its swing from tolerance {ref_tolerance:g} "
                       f"({row['ref_s_per_s']:.3f} s per simulated s{', FAILED: ' + ref_failed if ref_failed else ''})"
                       f"{'; FAILED: ' + failed if failed else ''}", flush=True)
