@@ -12,6 +12,18 @@ import numpy as np  # noqa: E402
 from fmu_src.model import ArmModel  # noqa: E402
 from harness.verification import checks as ck  # noqa: E402
 
+#: The most curves a time plot labels in its legend (spread evenly over them when there are more).
+LEGEND_ENTRIES = 16
+
+
+def legend_indices(n_curves: int, most: int = LEGEND_ENTRIES) -> set:
+    """Which of ``n_curves`` curves a legend labels: all of them up to ``most``, else ``most``
+    spread evenly from the first to the last. A legend of dozens of entries cannot be read,
+    and laying it out was a third of the time of the figures of a 2 x 32 arm."""
+    if n_curves <= most:
+        return set(range(n_curves))
+    return set(np.linspace(0, n_curves - 1, most).round().astype(int).tolist())
+
 
 def _poses(result, params, n_poses=11):
     model = ArmModel(params)
@@ -59,8 +71,9 @@ def scenario_figures(result, scenario, out_dir) -> list[Path]:
 
     def time_plot(name, curves, ylabel, what, small_legend=False):
         fig, ax = plt.subplots(figsize=(6, 4))
-        for values, label in curves:
-            ax.plot(t, values, lw=1 if small_legend else 1.5, label=label)
+        labelled = legend_indices(len(curves))
+        for k, (values, label) in enumerate(curves):
+            ax.plot(t, values, lw=1 if small_legend else 1.5, label=label if k in labelled else None)
         ax.set_xlabel("t (s)")
         ax.set_ylabel(ylabel)
         ax.set_title(f"{title}: {what}")
