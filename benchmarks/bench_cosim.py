@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from fmu_src.compiled import STATS
+from fmu_src.kernels import STATS
 from harness.verification import checks as ck
 from harness.build import build_system
 from harness.engine.master import cosimulate
