@@ -17,6 +17,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -35,7 +36,11 @@ MUTATIONS = {
         ("fmu_src/friction.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
          "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-abs(v / v_s[i]))"),
         ("fmu_src/compiled.py", "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-(v / v_s[i]) ** 2)",
-         "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-abs(v / v_s[i]))")],
+         "tau_L = tau_C[i] + (tau_S[i] - tau_C[i]) * math.exp(-abs(v / v_s[i]))"),
+        # and the implicit integrators' Jacobian of it
+        ("fmu_src/compiled.py", "e = math.exp(-(v / v_s[i]) ** 2)", "e = math.exp(-abs(v / v_s[i]))"),
+        ("fmu_src/compiled.py", "dtau_L = (tau_S[i] - tau_C[i]) * e * (-2.0 * v / (v_s[i] * v_s[i]))",
+         "dtau_L = (tau_S[i] - tau_C[i]) * e * (-math.copysign(1.0, v) / v_s[i])")],
     "friction acting with the wrong sign": [
         ("fmu_src/plant.py", "u.F_tip, -tau_f, f)", "u.F_tip, tau_f, f)"),
         ("fmu_src/compiled.py", "joint = tau[i] - y[2 * nq + i]", "joint = tau[i] + y[2 * nq + i]")],
@@ -174,16 +179,37 @@ def imported_from(copy: Path, env) -> None:
             raise SystemExit(f"the copy is not what gets imported: {path}")
 
 
-def run_tests(copy: Path, env, timeout: float) -> tuple[bool, str, float]:
+def run_group(cmd, cwd, env, timeout: float, log: Path | None = None):
+    """``(returncode, stdout, stderr)`` of ``cmd`` in its own process group, or ``None`` when it ran
+    longer than ``timeout`` seconds; then the whole group is killed (a verification's worker processes
+    and the FMUs' would otherwise go on computing, and writing into the copy). Both outputs go to
+    ``log`` if given."""
+    proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+        rc = proc.returncode
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        rc = None
+    if log is not None:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        log.write_text(f"$ {' '.join(map(str, cmd))}\n# exit {'timed out after %g s' % timeout if rc is None else rc}"
+                       f"\n# stdout\n{out}\n# stderr\n{err}\n")
+    return None if rc is None else (rc, out, err)
+
+
+def run_tests(copy: Path, env, timeout: float, log: Path | None = None) -> tuple[bool, str, float]:
     """``(passed, first failure, seconds)`` of ``python -m pytest -q -x`` in the copy."""
     t0 = time.perf_counter()
-    try:
-        r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider"], cwd=copy, env=env,
-                           capture_output=True, text=True, timeout=timeout)
-    except subprocess.TimeoutExpired:
+    r = run_group([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider"], copy, env, timeout, log)
+    if r is None:
         return False, f"timed out after {timeout:g} s", time.perf_counter() - t0
-    failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", r.stdout, re.M)
-    return r.returncode == 0, (failed[0] if failed else r.stdout.strip().splitlines()[-1][:200]), time.perf_counter() - t0
+    rc, out, _ = r
+    failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", out, re.M)
+    lines = out.strip().splitlines() or ["(no output)"]
+    return rc == 0, (failed[0] if failed else lines[-1][:200]), time.perf_counter() - t0
 
 
 #: The tests written against independent references (closed forms, MuJoCo, sympy, the paper's
@@ -196,21 +222,19 @@ FOCUSED = ["tests/test_dissipation.py", "tests/test_mujoco.py", "tests/test_cont
 
 def run_focused(copy: Path, env, timeout: float) -> list:
     """The tests of :data:`FOCUSED` that fail in the copy (all of them run)."""
-    try:
-        r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *FOCUSED], cwd=copy,
-                           env=env, capture_output=True, text=True, timeout=timeout)
-    except subprocess.TimeoutExpired:
+    r = run_group([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *FOCUSED], copy, env, timeout)
+    if r is None:
         return ["timed out"]
-    return re.findall(r"^(?:FAILED|ERROR) (\S+)", r.stdout, re.M)
+    return re.findall(r"^(?:FAILED|ERROR) (\S+)", r[1], re.M)
 
 
-def run_verify(copy: Path, env, timeout: float) -> tuple[bool, list, float]:
+def run_verify(copy: Path, env, timeout: float, log: Path | None = None) -> tuple[bool, list, float]:
+    """``(passed, failed checks, seconds)`` of ``flexarm verify --quick`` in the copy (its progress,
+    the time of each section, goes to ``log``)."""
     t0 = time.perf_counter()
     out = copy / "verify_out"
-    try:
-        subprocess.run([sys.executable, "-m", "harness.cli", "verify", "--quick", "--quiet", "--out", str(out)],
-                       cwd=copy, env=env, capture_output=True, text=True, timeout=timeout)
-    except subprocess.TimeoutExpired:
+    if run_group([sys.executable, "-m", "harness.cli", "verify", "--quick", "--out", str(out)], copy, env, timeout,
+                 log) is None:
         return False, ["timed out"], time.perf_counter() - t0
     try:
         summary = json.loads((out / "summary.json").read_text())
@@ -227,33 +251,43 @@ def main() -> int:
     ap.add_argument("--no-tests", action="store_true", help="flexarm verify --quick only")
     ap.add_argument("--timeout", type=float, default=1800.0, help="per run, s")
     ap.add_argument("--skip-baseline", action="store_true")
+    ap.add_argument("--logs", type=Path, help="folder for each run's output (pytest's, verify's progress)")
     ap.add_argument("--focused", action="store_true",
                     help="also run the tests against independent references without -x, and list those that fail")
     args = ap.parse_args()
+    if args.logs:
+        args.logs.mkdir(parents=True, exist_ok=True)
     chosen = {k: v for k, v in MUTATIONS.items() if not args.only or any(o in k for o in args.only)}
     rows = []
     runs = ([("(none: the project as it is)", [])] if not args.skip_baseline else []) + list(chosen.items())
     for name, edits in runs:
-        with tempfile.TemporaryDirectory(prefix="flexarm_mutant_") as tmp:
+        slug = re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_")[:60]
+        log = (lambda kind: args.logs / f"{slug}.{kind}.log") if args.logs else (lambda kind: None)  # noqa: E731
+        load = os.getloadavg()[0]
+        with tempfile.TemporaryDirectory(prefix="flexarm_mutant_", ignore_cleanup_errors=True) as tmp:
             copy = tracked_copy(Path(tmp) / "project")
             mutate(copy, edits)
             env = env_for(copy)
             imported_from(copy, env)
-            t_ok, t_first, t_s = (True, "", 0.0) if args.no_tests else run_tests(copy, env, args.timeout)
-            v_ok, v_failed, v_s = (True, [], 0.0) if args.no_verify else run_verify(copy, env, args.timeout)
+            t_ok, t_first, t_s = (True, "", 0.0) if args.no_tests else run_tests(copy, env, args.timeout, log("pytest"))
+            v_ok, v_failed, v_s = (True, [], 0.0) if args.no_verify else run_verify(copy, env, args.timeout,
+                                                                                   log("verify"))
             focused = run_focused(copy, env, args.timeout) if args.focused else None
         rows.append({"mutation": name, "tests_pass": t_ok, "first_failure": "" if t_ok else t_first,
                      "verify_pass": v_ok, "verify_failed": v_failed, "tests_s": t_s, "verify_s": v_s,
-                     "focused_failures": focused})
+                     "focused_failures": focused, "load_start": load, "load_end": os.getloadavg()[0]})
         r = rows[-1]
+        if args.logs:
+            with open(args.logs / "rows.jsonl", "a") as f:
+                f.write(json.dumps(r) + "\n")
         mark = lambda ok, baseline: ("passes" if ok else "FAILS") if baseline else ("not caught" if ok else "caught")  # noqa: E731
         base = not edits
         print(("" if args.no_tests else f"{name}: tests {mark(t_ok, base)} ({t_s:.0f} s)"
                f"{'' if t_ok else ': ' + r['first_failure']}; ") + (f"{name}: " if args.no_tests else "")
               + ("" if args.no_verify else f"verify --quick {mark(v_ok, base)} ({v_s:.0f} s)"
                  + ("" if v_ok else f": {len(v_failed)} checks: " + " | ".join(v_failed[:4])))
-              + ("" if focused is None else f"; independent-reference tests failing: {', '.join(focused) or 'none'}"),
-              flush=True)
+              + ("" if focused is None else f"; independent-reference tests failing: {', '.join(focused) or 'none'}")
+              + f" [load {r['load_start']:.1f} -> {r['load_end']:.1f}]", flush=True)
     print()
     print("| mutation | caught by `pytest -q -x` (first failing test) | caught by `flexarm verify --quick` "
           "(failed checks: the first) | verify s |")

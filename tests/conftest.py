@@ -1,7 +1,37 @@
-"""Shared fixtures: FMUs are built once per test session into a temporary folder."""
+"""Shared fixtures: FMUs are built once per test session into a temporary folder.
+
+The quick tests against references written without the model (closed forms, the scalar friction
+ODE, the paper's control law from its equations, MuJoCo) run first, in :data:`RUN_FIRST`'s order,
+so that ``pytest -x`` stops on an error in the physics or the control law within about a minute
+instead of after the command-line and packaging tests. Every test still runs; only the order changes.
+"""
 import pytest
 
 from harness.build import build_plant
+
+#: Node-id prefixes of the tests that run first, cheapest first (seconds each on a loaded 2-core
+#: machine, measured with ``--durations``: 1.5, 2.8, 6, 4.5, 2.5, 10, 11.5). Together they see a
+#: wrong gain, time scale or sign of the control law; the Stribeck curve's shape and levels, the
+#: friction's sign and stiffness; the damping, stiffness, masses and inertias of each link, their
+#: placement and the second-order tip frame; and gravity.
+RUN_FIRST = (
+    "tests/test_controller_reference.py::",
+    "tests/test_dissipation.py::test_friction_at_constant_speed_is_the_stribeck_curve",
+    "tests/test_dissipation.py::test_the_rotor_follows_the_scalar_friction_ode",
+    "tests/test_dissipation.py::test_every_mode_of_a_four_bar_link_decays_as_the_linearized_chain_says",
+    "tests/test_dissipation.py::test_one_bar_free_decay_has_the_frequency_and_decrement_of_the_closed_form",
+    "tests/test_mujoco.py::test_the_linearized_plant_has_the_poles_of_mujocos_chain",
+    "tests/test_mujoco.py::test_fmu_and_mujoco_agree_under_gravity",
+)
+
+
+def _first_rank(nodeid: str) -> int:
+    return next((k for k, prefix in enumerate(RUN_FIRST) if nodeid.startswith(prefix)), len(RUN_FIRST))
+
+
+def pytest_collection_modifyitems(session, config, items):
+    # a stable sort: the rest keep pytest's order
+    items.sort(key=lambda item: _first_rank(item.nodeid))
 
 
 @pytest.fixture(scope="session")
