@@ -16,6 +16,7 @@ import argparse
 import json
 import os
 import re
+import resource
 import shutil
 import signal
 import subprocess
@@ -179,11 +180,16 @@ def imported_from(copy: Path, env) -> None:
             raise SystemExit(f"the copy is not what gets imported: {path}")
 
 
+#: The processor time (s) of the last :func:`run_group` and its waited-for descendants.
+LAST_CPU_S = [0.0]
+
+
 def run_group(cmd, cwd, env, timeout: float, log: Path | None = None):
     """``(returncode, stdout, stderr)`` of ``cmd`` in its own process group, or ``None`` when it ran
     longer than ``timeout`` seconds; then the whole group is killed (a verification's worker processes
     and the FMUs' would otherwise go on computing, and writing into the copy). Both outputs go to
     ``log`` if given."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
@@ -193,10 +199,14 @@ def run_group(cmd, cwd, env, timeout: float, log: Path | None = None):
         os.killpg(proc.pid, signal.SIGKILL)
         out, err = proc.communicate()
         rc = None
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # the processor time of the run and of the processes it waited for: on a shared machine the
+    # wall time says more about the others' load than about the run
+    LAST_CPU_S[0] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if log is not None:
         log.parent.mkdir(parents=True, exist_ok=True)
         log.write_text(f"$ {' '.join(map(str, cmd))}\n# exit {'timed out after %g s' % timeout if rc is None else rc}"
-                       f"\n# stdout\n{out}\n# stderr\n{err}\n")
+                       f"; processor time {LAST_CPU_S[0]:.1f} s\n# stdout\n{out}\n# stderr\n{err}\n")
     return None if rc is None else (rc, out, err)
 
 
@@ -270,12 +280,15 @@ def main() -> int:
             env = env_for(copy)
             imported_from(copy, env)
             t_ok, t_first, t_s = (True, "", 0.0) if args.no_tests else run_tests(copy, env, args.timeout, log("pytest"))
+            t_cpu = 0.0 if args.no_tests else LAST_CPU_S[0]
             v_ok, v_failed, v_s = (True, [], 0.0) if args.no_verify else run_verify(copy, env, args.timeout,
                                                                                    log("verify"))
+            v_cpu = 0.0 if args.no_verify else LAST_CPU_S[0]
             focused = run_focused(copy, env, args.timeout) if args.focused else None
         rows.append({"mutation": name, "tests_pass": t_ok, "first_failure": "" if t_ok else t_first,
                      "verify_pass": v_ok, "verify_failed": v_failed, "tests_s": t_s, "verify_s": v_s,
-                     "focused_failures": focused, "load_start": load, "load_end": os.getloadavg()[0]})
+                     "focused_failures": focused, "load_start": load, "load_end": os.getloadavg()[0],
+                     "tests_cpu_s": t_cpu, "verify_cpu_s": v_cpu})
         r = rows[-1]
         if args.logs:
             with open(args.logs / "rows.jsonl", "a") as f:
@@ -287,7 +300,8 @@ def main() -> int:
               + ("" if args.no_verify else f"verify --quick {mark(v_ok, base)} ({v_s:.0f} s)"
                  + ("" if v_ok else f": {len(v_failed)} checks: " + " | ".join(v_failed[:4])))
               + ("" if focused is None else f"; independent-reference tests failing: {', '.join(focused) or 'none'}")
-              + f" [load {r['load_start']:.1f} -> {r['load_end']:.1f}]", flush=True)
+              + f" [load {r['load_start']:.1f} -> {r['load_end']:.1f}; processor s: tests {t_cpu:.0f}, verify {v_cpu:.0f}]",
+              flush=True)
     print()
     print("| mutation | caught by `pytest -q -x` (first failing test) | caught by `flexarm verify --quick` "
           "(failed checks: the first) | verify s |")
