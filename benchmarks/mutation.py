@@ -1,6 +1,6 @@
 """Mutation score: does the verification catch physics errors that keep the energy books balanced?
 
-    python benchmarks/mutation.py [--only NAME ...] [--no-verify | --no-tests] [--timeout 1800]
+    python benchmarks/mutation.py [--only NAME ...] [--no-verify | --no-tests] [--timeout 1800] [--logs DIR]
 
 Each mutation changes the physics in a copy of the project's tracked files (every copy of the law
 in question: the numpy model and the compiled kernels alike, so that no test comparing the two
@@ -8,7 +8,10 @@ catches it for free), checks that the copy is what gets imported (``fmu_src`` an
 loaded from the copy, which also goes into the FMUs the tests build), then runs the test suite,
 ``python -m pytest -q -x``, and ``flexarm verify --quick`` on it. Prints, per mutation, whether
 each caught it and the first test or the checks that failed. The unmutated copy runs first and
-must pass both. Exit code 1 if a mutation survives the test suite or verify.
+must pass both. Exit code 1 if a mutation survives the test suite or verify. A run that takes longer
+than ``--timeout`` is killed with every process it started and counts as not passed (see its log:
+a timeout is not a caught error). Each run's wall and processor seconds and the load average are
+printed; with ``--logs`` each run's output is kept.
 """
 from __future__ import annotations
 
