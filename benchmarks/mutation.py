@@ -288,7 +288,9 @@ def main() -> int:
                                                                                    log("verify"))
             v_cpu = 0.0 if args.no_verify else LAST_CPU_S[0]
             focused = run_focused(copy, env, args.timeout) if args.focused else None
-        rows.append({"mutation": name, "tests_pass": t_ok, "first_failure": "" if t_ok else t_first,
+        # a run that timed out says nothing either way: it counts as not caught
+        t_to, v_to = t_first.startswith("timed out"), v_failed == ["timed out"]
+        rows.append({"mutation": name, "tests_pass": t_ok, "tests_timed_out": t_to, "verify_timed_out": v_to, "first_failure": "" if t_ok else t_first,
                      "verify_pass": v_ok, "verify_failed": v_failed, "tests_s": t_s, "verify_s": v_s,
                      "focused_failures": focused, "load_start": load, "load_end": os.getloadavg()[0],
                      "tests_cpu_s": t_cpu, "verify_cpu_s": v_cpu})
@@ -296,11 +298,14 @@ def main() -> int:
         if args.logs:
             with open(args.logs / "rows.jsonl", "a") as f:
                 f.write(json.dumps(r) + "\n")
-        mark = lambda ok, baseline: ("passes" if ok else "FAILS") if baseline else ("not caught" if ok else "caught")  # noqa: E731
+        def mark(ok, baseline, timed_out):
+            if timed_out:
+                return "TIMED OUT"
+            return ("passes" if ok else "FAILS") if baseline else ("not caught" if ok else "caught")
         base = not edits
-        print(("" if args.no_tests else f"{name}: tests {mark(t_ok, base)} ({t_s:.0f} s)"
+        print(("" if args.no_tests else f"{name}: tests {mark(t_ok, base, t_to)} ({t_s:.0f} s)"
                f"{'' if t_ok else ': ' + r['first_failure']}; ") + (f"{name}: " if args.no_tests else "")
-              + ("" if args.no_verify else f"verify --quick {mark(v_ok, base)} ({v_s:.0f} s)"
+              + ("" if args.no_verify else f"verify --quick {mark(v_ok, base, v_to)} ({v_s:.0f} s)"
                  + ("" if v_ok else f": {len(v_failed)} checks: " + " | ".join(v_failed[:4])))
               + ("" if focused is None else f"; independent-reference tests failing: {', '.join(focused) or 'none'}")
               + f" [load {r['load_start']:.1f} -> {r['load_end']:.1f}; processor s: tests {t_cpu:.0f}, verify {v_cpu:.0f}]",
@@ -315,16 +320,17 @@ def main() -> int:
             print(f"| {r['mutation']} | {'not run' if args.no_tests else 'all pass' if r['tests_pass'] else 'FAILS: ' + r['first_failure']} | "
                   f"{'all pass' if r['verify_pass'] else 'FAILS: ' + str(len(r['verify_failed']))} | {r['verify_s']:.0f} |")
             continue
-        survivors += r["tests_pass"] and not args.no_tests
-        vsurv = not args.no_verify and r["verify_pass"]
-        print(f"| {r['mutation']} | {'not run' if args.no_tests else 'NOT CAUGHT' if r['tests_pass'] else 'yes: ' + r['first_failure']} | "
-              + ("not run" if args.no_verify else ("NOT CAUGHT" if vsurv else
+        tsurv = not args.no_tests and (r["tests_pass"] or r["tests_timed_out"])
+        survivors += tsurv
+        vsurv = not args.no_verify and (r["verify_pass"] or r["verify_timed_out"])
+        print(f"| {r['mutation']} | {'not run' if args.no_tests else 'NOT CAUGHT' + (' (timed out)' if r['tests_timed_out'] else '') if tsurv else 'yes: ' + r['first_failure']} | "
+              + ("not run" if args.no_verify else ("NOT CAUGHT" + (" (timed out)" if r["verify_timed_out"] else "") if vsurv else
                                                   f"yes, {len(r['verify_failed'])}: {r['verify_failed'][0]}"))
               + f" | {r['verify_s']:.0f} |")
     mutants = [r for r in rows if not r["mutation"].startswith("(none")]
     if not args.no_tests:
         print(f"\nmutation score (test suite): {len(mutants) - survivors} of {len(mutants)} caught")
-    v_survivors = 0 if args.no_verify else sum(r["verify_pass"] for r in mutants)
+    v_survivors = 0 if args.no_verify else sum(r["verify_pass"] or r["verify_timed_out"] for r in mutants)
     if not args.no_verify:
         print(f"mutation score (flexarm verify --quick): {len(mutants) - v_survivors} of {len(mutants)} caught")
     return 1 if survivors or v_survivors else 0
