@@ -27,4 +27,5 @@ CONTROLLERS = ("energy", "pd", "pd-zv", "pd-zvd", "computed-torque", "computed-t
 #: ``flexarm compare``'s defaults: the laws compared, the tuning runs per law, the communication step (s).
 COMPARE_CONTROLLERS = ("energy", "pd", "pd-zvd", "computed-torque", "composite")
 COMPARE_BUDGET = 8
-COMPARE_STEP = 1e-4
+COMPARE_STEP = 1e-3
+COMPARE_TOLERANCE = 1e-6

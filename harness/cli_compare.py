@@ -12,14 +12,14 @@ def _cmd_compare(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers {args.workers}: must be >= 1")
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    segments = [int(s) for item in (args.segments or ["4"]) for s in str(item).split(",")]
+    segments = [s.strip() for item in (args.segments or ["4"]) for s in str(item).split(",") if s.strip()]
     out = _output_folder(args.out)
     try:
         res = run_compare(args.scenario, out, controllers=controllers, mismatch=args.mismatch, segments=segments,
                           scheduler=args.scheduler, workers=args.workers or min(2, os.cpu_count() or 1),
                           budget=args.budget, seed=args.seed, step=args.step, tau_max=args.tau_max,
                           gains=args.gains, T_task=args.T_task, figures=not args.no_figures,
-                          discretization=args.discretization)
+                          discretization=args.discretization, also=args.also, tolerance=args.tolerance)
     except KeyboardInterrupt:
         print(f"flexarm: interrupted; the comparison in {out} is not finished (gains.json, if written, holds "
               "the tuning)", file=sys.stderr)
@@ -32,7 +32,7 @@ def _cmd_compare(args) -> int:
 
 def add_compare_parser(sub) -> None:
     from harness.choices import (COMPARE_BUDGET as DEFAULT_BUDGET, COMPARE_CONTROLLERS as DEFAULT_CONTROLLERS,
-                                 COMPARE_STEP as DEFAULT_STEP, DISCRETIZATIONS, SCENARIOS)
+                                 COMPARE_STEP as DEFAULT_STEP, COMPARE_TOLERANCE, DISCRETIZATIONS, SCENARIOS)
 
     p = sub.add_parser("compare", help="the energy-based law against PD, computed torque, composite control "
                                        "and input shaping, tuned alike (see docs/controllers.md)",
@@ -49,15 +49,22 @@ def add_compare_parser(sub) -> None:
     p.add_argument("--mismatch", action="append", metavar="NAME=LOW:HIGH:N",
                    help="factors on a plant parameter the controllers do not know (repeatable; e.g. "
                         "m_payload=0.5:2:5, EI=0.7:1.3:5, k_f=0:1:2 for friction off/on; default: the nominal plant only)")
-    p.add_argument("--segments", action="append", metavar="N", help="bars per link (repeatable; default 4)")
+    p.add_argument("--also", action="append", metavar="NAME=LOW:HIGH:N",
+                   help="factors on a plant parameter varied alone, beside the --mismatch grid, the other "
+                        "parameters nominal (repeatable; e.g. k_f=0:1:2: friction off and on; default: none)")
+    p.add_argument("--segments", action="append", metavar="N[:DISCRETIZATION]",
+                   help="bars per link, optionally with the spring discretization of that size (repeatable; "
+                        "e.g. --segments 4 --segments 16:second-order; default 4)")
     p.add_argument("--discretization", choices=DISCRETIZATIONS, default="paper",
-                   help="spring stiffness of the bar chain, as for build (default: paper)")
+                   help="spring stiffness of the bar chain of the sizes that name none, as for build (default: paper)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="a running Dask scheduler (default: a local cluster)")
     p.add_argument("--workers", type=int, default=None, metavar="N", help="local workers (default 2)")
     p.add_argument("--budget", type=int, default=DEFAULT_BUDGET, help=f"tuning runs per law (default {DEFAULT_BUDGET})")
     p.add_argument("--seed", type=int, default=0, help="seed of the tuning's draws (default 0)")
     p.add_argument("--step", type=float, default=DEFAULT_STEP,
                    help=f"communication step of every law, s (default {DEFAULT_STEP:g})")
+    p.add_argument("--tolerance", type=float, default=COMPARE_TOLERANCE,
+                   help=f"relative tolerance of the plant's integrator in every run (default {COMPARE_TOLERANCE:g})")
     p.add_argument("--tau-max", dest="tau_max", type=float, default=0.0,
                    help="actuator limit of every joint and law, N m (default 0: none)")
     p.add_argument("--T-task", dest="T_task", type=float, default=None, help="move time, s (default the scenario's)")

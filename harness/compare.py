@@ -44,18 +44,24 @@ COLUMNS = ("controller", "case", "status", "rms_tip_error_m", "max_tip_error_m",
 GAIN_RANGES = {
     "energy": {"Kc": (1e3, 4e5), "Cc": (1.0, 3e3)},
     "energy-joints": {"Kc": (1e3, 4e5), "Cc": (1.0, 3e3)},
-    "pd": {"Kp": (2.0, 200.0), "Kd": (0.2, 50.0)},
-    "computed-torque": {"Kp": (1.0, 400.0), "Kd": (1.0, 60.0)},
-    "composite": {"Kp": (1.0, 400.0), "Kd": (1.0, 60.0), "fast_gain": (0.03, 3.0)},
+    "pd": {"Kp": (2.0, 200.0), "Kd": (0.05, 50.0)},
+    "computed-torque": {"Kp": (1.0, 400.0), "Kd": (0.1, 60.0)},
+    "composite": {"Kp": (1.0, 400.0), "Kd": (0.1, 60.0), "fast_gain": (0.03, 3.0)},
 }
 #: Defaults of the study.
 DEFAULT_CONTROLLERS = ("energy", "pd", "pd-zvd", "computed-torque", "composite")
 DEFAULT_BUDGET = 8
-DEFAULT_STEP = 1e-4
+DEFAULT_STEP = 1e-3
+#: The plant's relative tolerance in the study: at 2x16 half the CPU time of the scenarios' 1e-8, with
+#: the same RMS tip error to 1e-5 relative (computed torque and the energy-based law, straight path).
+DEFAULT_TOLERANCE = 1e-6
 #: How long the runs go on after the move (s): the window of the residual vibration.
 SETTLE_WINDOW = 1.0
 #: The settling band (m).
 SETTLE_BAND = 1e-3
+#: Recording interval of the study's runs (s; a whole number of steps, the step itself if larger): the
+#: metrics are taken at these points, the monitors judge stability there.
+OUTPUT_INTERVAL = 2e-3
 
 
 def gain_ranges(name: str) -> dict:
@@ -85,16 +91,47 @@ def parse_mismatch(items) -> dict:
     return out
 
 
-def mismatch_cases(grid: dict) -> list:
-    """``[(case name, {parameter: factor})]``: ``nominal`` first, then every point of the grid."""
+def mismatch_cases(grid: dict, also: dict | None = None) -> list:
+    """``[(case name, {parameter: factor})]``: ``nominal`` first, then every point of the grid, then
+    the one-at-a-time cases of ``also`` (each parameter varied alone, the others nominal: friction
+    off, ``k_f=0:1:2``, beside the payload x stiffness grid). A case at the nominal plant is not repeated."""
     cases = [("nominal", {})]
+    seen = {()}
     names = list(grid)
-    for point in itertools.product(*(grid[n] for n in names)):
-        factors = dict(zip(names, point))
-        if all(abs(f - 1.0) < 1e-12 for f in factors.values()):
+    points = [dict(zip(names, point)) for point in itertools.product(*(grid[n] for n in names))] if names else []
+    for name, factors in (also or {}).items():
+        points += [{name: f} for f in factors]
+    for factors in points:
+        key = tuple(sorted((n, round(f, 12)) for n, f in factors.items() if abs(f - 1.0) >= 1e-12))
+        if key in seen:
             continue
+        seen.add(key)
         cases.append((",".join(f"{n}=x{f:.3g}" for n, f in factors.items()), factors))
     return cases
+
+
+def parse_sizes(items, discretization: str = "paper") -> list:
+    """``["4", "16:second-order"]`` -> ``[(4, "paper"), (16, "second-order")]``: bars per link and the
+    spring discretization of each size (``discretization`` where an item names none)."""
+    from harness.choices import DISCRETIZATIONS
+
+    out = []
+    for item in items:
+        if isinstance(item, (tuple, list)):
+            n, disc = item
+        else:
+            text, _, disc = str(item).partition(":")
+            disc = disc.strip() or discretization
+            try:
+                n = int(text)
+            except ValueError:
+                raise ParameterError("--segments", item, "must be N or N:DISCRETIZATION, N an integer") from None
+        if disc not in DISCRETIZATIONS:
+            raise ParameterError("--segments", item, f"the discretization must be one of {', '.join(DISCRETIZATIONS)}")
+        if any(m == int(n) for m, _ in out):
+            raise ParameterError("--segments", item, "names a number of bars twice")
+        out.append((int(n), disc))
+    return out
 
 
 def candidates(name: str, budget: int, seed: int) -> list:
@@ -185,7 +222,8 @@ def cost(m: dict | None) -> float:
 
 # ------------------------------------------------------------------ runs
 def run_settings(controller: str, gains: dict, segments: int, step: float, T_task: float, stop_time: float,
-                 tau_max: float, factors: dict, base_plant: dict, discretization: str = "paper") -> dict:
+                 tau_max: float, factors: dict, base_plant: dict, discretization: str = "paper",
+                 output_interval: float | None = None, tolerance: float | None = None) -> dict:
     """The ``flexarm simulate`` settings of one run: the plant is the nominal one scaled by
     ``factors``; the controller keeps the nominal model."""
     from fmu_src.parameters import ArmParameters
@@ -200,6 +238,10 @@ def run_settings(controller: str, gains: dict, segments: int, step: float, T_tas
           "step": float(step), "T_task": float(T_task),
           "stop_time": float(stop_time),
           "coupling": "gauss-seidel", **plant}
+    if output_interval is not None:
+        st["output_interval"] = float(output_interval)
+    if tolerance is not None:
+        st["tolerance"] = float(tolerance)
     if "Kc" in g:  # the energy-based law's gains are scenario options
         st["Kc"], st["Cc"] = float(g.pop("Kc")), float(g.pop("Cc"))
     if tau_max > 0:
@@ -247,7 +289,8 @@ def _row_metrics(res, T_task, controller):
 def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatch=None, segments=(4,),
                 scheduler=None, workers=None, budget: int = DEFAULT_BUDGET, seed: int = 0, step: float = DEFAULT_STEP,
                 tau_max: float = 0.0, gains=None, T_task=None, timeout: float = 1800.0, figures: bool = True,
-                progress: bool = False, discretization: str = "paper") -> dict:
+                progress: bool = False, discretization: str = "paper", also=None,
+                output_interval: float = OUTPUT_INTERVAL, tolerance: float = DEFAULT_TOLERANCE) -> dict:
     """Run the study (see the module docstring); returns ``{"rows", "gains", "wall_s", ...}``."""
     from harness.controllers import check_coupling, controller_spec
     from harness.scenarios import make_scenario
@@ -264,16 +307,23 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
         raise ParameterError("--budget", budget, "must be an integer >= 1")
     if not (math.isfinite(step) and step > 0):
         raise ParameterError("--step", step, "must be > 0 and finite")
+    if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and 0 < tolerance < 1):
+        raise ParameterError("--tolerance", tolerance, "must be in (0, 1)")
     if not (math.isfinite(tau_max) and tau_max >= 0):
         raise ParameterError("--tau-max", tau_max, "must be >= 0 and finite (0: no limit)")
-    segments = [int(n) for n in segments]
+    sizes = parse_sizes(segments, discretization)
+    segments = [n for n, _ in sizes]
+    disc_of = dict(sizes)
     base = make_scenario(scenario, **({} if T_task is None else {"T_task": T_task}))
     T = base.T_task
     stop = T + SETTLE_WINDOW
-    for n in segments:
-        make_scenario(scenario, n_segments=n, T_task=T, stop_time=stop, discretization=discretization)
+    from harness.scenarios import output_interval_for
+    interval = max(1, round(output_interval / step)) * step if output_interval >= step else output_interval_for(step)
+    for n, disc in sizes:
+        make_scenario(scenario, n_segments=n, T_task=T, stop_time=stop, discretization=disc)
     grid = mismatch if isinstance(mismatch, dict) else parse_mismatch(mismatch)
-    cases = mismatch_cases(grid)
+    also = also if isinstance(also, dict) else parse_mismatch(also)
+    cases = mismatch_cases(grid, also)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tuned = {} if gains is None else _load_gains(gains)
@@ -287,7 +337,8 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
                 if f"{c}/{n}" in tuned:
                     continue
                 for k, g in enumerate(candidates(c, budget, seed)):
-                    jobs.append(((c, n, k, json.dumps(g)), run_settings(c, g, n, step, T, stop, tau_max, {}, {}, discretization)))
+                    jobs.append(((c, n, k, json.dumps(g)), run_settings(c, g, n, step, T, stop, tau_max, {}, {},
+                                                                       disc_of[n], interval, tolerance)))
         done = _evaluate(client, scenario, jobs, timeout)
         best = {}
         for (c, n, k, gj), res in sorted(done.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2])):
@@ -296,10 +347,13 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
             tuning_rows.append({"controller": c, "segments": n, "candidate": k, **json.loads(gj), "status": m["status"],
                                 "cost_m": J, "message": m.get("message", "")})
             if (c, n) not in best or J < best[(c, n)][0]:
-                best[(c, n)] = (J, json.loads(gj))
+                # the winner's run is the nominal case: the same settings, run once
+                best[(c, n)] = (J, json.loads(gj), res)
         untuned = []
-        for (c, n), (J, g) in best.items():
+        nominal_runs = {}
+        for (c, n), (J, g, res) in best.items():
             tuned[f"{c}/{n}"] = g
+            nominal_runs[(c, n, "nominal")] = res
             if not math.isfinite(J):  # every candidate failed: the law runs with its defaults, and says so
                 untuned.append(f"{c}/{n}")
         (out / "gains.json").write_text(json.dumps({"scenario": scenario, "budget": budget, "seed": seed,
@@ -310,9 +364,12 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
         for n in segments:
             for c in controllers:
                 for case, factors in cases:
+                    if (c, n, case) in nominal_runs:
+                        continue
                     jobs.append(((c, n, case), run_settings(c, tuned[f"{c}/{n}"], n, step, T, stop, tau_max, factors, {},
-                                                       discretization)))
-        done = _evaluate(client, scenario, jobs, timeout)
+                                                       disc_of[n], interval, tolerance)))
+        evaluated = len(jobs)
+        done = {**nominal_runs, **_evaluate(client, scenario, jobs, timeout)}
         for (c, n, case), res in done.items():
             m, data = _row_metrics(res, T, c)
             rows.append({"controller": c, "case": case, "segments": n, "scenario": scenario, **m})
@@ -340,11 +397,12 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
     if figures:
         from harness.compare_figures import comparison_figures
         paths = comparison_figures(rows, traces, grid, out)
-    summary = {"scenario": scenario, "controllers": controllers, "segments": segments, "discretization": discretization,
+    summary = {"scenario": scenario, "controllers": controllers, "segments": segments,
+               "discretization": ", ".join(f"2x{n} {d}" for n, d in sizes), "output_interval": interval,
                "no_stable_candidate": untuned,
                "cases": [c for c, _ in cases],
-               "budget": budget, "seed": seed, "step": step, "tau_max": tau_max, "T_task": T, "stop_time": stop,
-               "runs": len(rows) + len(tuning_rows), "wall_s": wall, "gains": tuned, "figures": [str(p) for p in paths]}
+               "budget": budget, "seed": seed, "step": step, "tolerance": tolerance, "tau_max": tau_max, "T_task": T, "stop_time": stop,
+               "runs": evaluated + len(tuning_rows), "wall_s": wall, "gains": tuned, "figures": [str(p) for p in paths]}
     (out / "comparison.md").write_text(report(summary, rows))
     return {**summary, "rows": rows}
 
@@ -381,8 +439,9 @@ def report(summary: dict, rows: list) -> str:
     """``comparison.md``: the settings, the tuned gains, the nominal table and the robustness."""
     lines = [f"# flexarm compare {summary['scenario']}", "",
              f"Controllers {', '.join(summary['controllers'])}; {', '.join(f'2x{n}' for n in summary['segments'])} "
-             f"bars ({summary['discretization']} discretization); torque coupling (Gauss-Seidel) at {summary['step']:g} s for every law; actuator limit "
-             f"{summary['tau_max'] or 'none'}; move {summary['T_task']:g} s, run to {summary['stop_time']:g} s; "
+             f"bars ({summary['discretization']}); torque coupling (Gauss-Seidel) at {summary['step']:g} s for every law, plant tolerance {summary['tolerance']:g}; actuator limit "
+             f"{summary['tau_max'] or 'none'}; move {summary['T_task']:g} s, run to {summary['stop_time']:g} s, recorded every "
+             f"{summary['output_interval']:g} s; "
              f"tuning budget {summary['budget']} runs per law (seed {summary['seed']}); {summary['runs']} runs in "
              f"{summary['wall_s']:.0f} s.", "", "## Tuned gains", ""]
     for key, g in summary["gains"].items():

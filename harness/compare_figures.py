@@ -77,6 +77,9 @@ def _map(ax, rows, grid, names, metric):
     ys = sorted(set(grid[y]) | {1.0}) if y else [1.0]
     Z = np.full((len(ys), len(xs)), math.nan)
     bad = []
+    # the grid's cases only: a parameter varied alone beside it (friction off) has no cell here
+    rows = [r for r in rows if r["case"] == "nominal"
+            or all(part.partition("=x")[0] in names for part in r["case"].split(","))]
     for r in rows:
         fx, fy = _factor(r["case"], x), (_factor(r["case"], y) if y else 1.0)
         i = int(np.argmin([abs(v - fy) for v in ys]))

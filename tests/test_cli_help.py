@@ -43,7 +43,8 @@ def test_the_controller_and_compare_choices_are_those_of_the_modules_that_own_th
 
     assert choices.CONTROLLERS == tuple(controllers.CONTROLLERS)
     assert choices.COMPARE_CONTROLLERS == compare.DEFAULT_CONTROLLERS
-    assert (choices.COMPARE_BUDGET, choices.COMPARE_STEP) == (compare.DEFAULT_BUDGET, compare.DEFAULT_STEP)
+    assert (choices.COMPARE_BUDGET, choices.COMPARE_STEP, choices.COMPARE_TOLERANCE) == (
+        compare.DEFAULT_BUDGET, compare.DEFAULT_STEP, compare.DEFAULT_TOLERANCE)
 
 
 def test_the_top_help_says_what_the_tool_does_without_markup(capsys):

@@ -70,6 +70,24 @@ def test_cases_are_nominal_then_the_grid():
     assert names[0] == "nominal" and len(names) == 1 + 6 - 0 and "m_payload=x0.5,EI=x0.7" in names
 
 
+def test_one_at_a_time_cases_come_after_the_grid_without_the_nominal_twice():
+    cases = compare.mismatch_cases(compare.parse_mismatch(["m_payload=0.5:2:2", "EI=0.7:1.3:3"]),
+                                   compare.parse_mismatch(["k_f=0:1:2"]))
+    names = [c for c, _ in cases]
+    # 1 nominal + 6 grid points + friction off (friction on is the nominal plant, not run twice)
+    assert names == ["nominal"] + [f"m_payload=x{p:g},EI=x{e:g}" for p in (0.5, 2) for e in (0.7, 1, 1.3)] + ["k_f=x0"]
+    assert dict(cases)["k_f=x0"] == {"k_f": 0.0}
+    assert dict(cases)["m_payload=x2,EI=x1"] == {"m_payload": 2.0, "EI": 1.0}
+
+
+def test_sizes_name_their_discretization():
+    assert compare.parse_sizes(["4", "16:second-order"]) == [(4, "paper"), (16, "second-order")]
+    assert compare.parse_sizes([2], "second-order") == [(2, "second-order")]
+    for bad in (["4", "4:second-order"], ["16:cubic"], ["x"]):
+        with pytest.raises(ParameterError, match="--segments"):
+            compare.parse_sizes(bad)
+
+
 def test_interface_coupling_is_refused_for_a_law_without_virtual_springs(tmp_path, capsys):
     code = main(["simulate", "straight", "--controller", "pd", "--coupling", "interface-gauss-seidel",
                  "--out", str(tmp_path), "--quiet"])
