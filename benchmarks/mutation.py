@@ -136,6 +136,33 @@ MUTATIONS = {
         ("fmu_src/model.py", "mu[B] += p.m_payload", "mu[B - 1] += p.m_payload")],
 }
 
+#: Sign errors in the comparators' laws (``--comparators``): ``flexarm verify`` checks the plant and the
+#: energy-based law, so these run against :data:`COMPARATOR_TESTS` only, the laws' closed-form checks.
+COMPARATOR_MUTATIONS = {
+    "joint PD damping with the wrong sign": [
+        ("fmu_src/joint_control.py", "return self.Kp * (ref[0] - theta) + self.Kd * (ref[1] - dtheta)",
+         "return self.Kp * (ref[0] - theta) + self.Kd * (dtheta - ref[1])")],
+    "joint PD stiffness with the wrong sign": [
+        ("fmu_src/joint_control.py", "return self.Kp * (ref[0] - theta) + self.Kd * (ref[1] - dtheta)",
+         "return self.Kp * (theta - ref[0]) + self.Kd * (ref[1] - dtheta)")],
+    "computed torque's position feedback with the wrong sign": [
+        ("fmu_src/joint_control.py", "a = ref[2] + self.Kd * (ref[1] - dtheta) + self.Kp * (ref[0] - theta)",
+         "a = ref[2] + self.Kd * (ref[1] - dtheta) + self.Kp * (theta - ref[0])")],
+    "computed torque's feed-forward acceleration with the wrong sign": [
+        ("fmu_src/joint_control.py", "a = ref[2] + self.Kd * (ref[1] - dtheta) + self.Kp * (ref[0] - theta)",
+         "a = -ref[2] + self.Kd * (ref[1] - dtheta) + self.Kp * (ref[0] - theta)")],
+    "composite fast stabilizer with the wrong sign": [
+        ("fmu_src/joint_control.py", "self.K1 @ (z_s - z)", "self.K1 @ (z - z_s)")],
+    "composite slow-manifold spring torques with the wrong sign": [
+        ("fmu_src/joint_control.py", "return -cols[n:] @ acc - nt[n:]", "return cols[n:] @ acc - nt[n:]")],
+    "ZV shaper's second impulse with the wrong sign": [
+        ("fmu_src/shaping.py", "return np.array([1.0, K]) / (1.0 + K), np.array([0.0, half])",
+         "return np.array([1.0, -K]) / (1.0 - K), np.array([0.0, half])")],
+    "ZVD shaper's middle impulse with the wrong sign": [
+        ("fmu_src/shaping.py", "return np.array([1.0, 2.0 * K, K * K]) / (1.0 + K) ** 2",
+         "return np.array([1.0, -2.0 * K, K * K]) / (1.0 - K) ** 2")],
+}
+
 
 def tracked_copy(dest: Path) -> Path:
     """The project's files (tracked, and new ones not ignored; as in the working tree) copied to ``dest``."""
@@ -188,6 +215,8 @@ def run_tests(copy: Path, env, timeout: float) -> tuple[bool, str, float]:
 
 #: The tests written against independent references (closed forms, MuJoCo, sympy, the paper's
 #: law from scratch, the paper's results): ``--focused`` says which of them catch a mutation.
+COMPARATOR_TESTS = ["tests/test_joint_control.py", "tests/test_controller_fmus.py"]
+
 FOCUSED = ["tests/test_dissipation.py", "tests/test_mujoco.py", "tests/test_controller_reference.py",
            "tests/test_equations_symbolic.py", "tests/test_discretization.py", "tests/test_trajectory.py",
            "tests/test_paper_scenarios.py", "tests/test_linear.py", "tests/test_controller.py",
@@ -229,7 +258,11 @@ def main() -> int:
     ap.add_argument("--skip-baseline", action="store_true")
     ap.add_argument("--focused", action="store_true",
                     help="also run the tests against independent references without -x, and list those that fail")
+    ap.add_argument("--comparators", action="store_true",
+                    help="the comparators' sign errors (COMPARATOR_MUTATIONS) against COMPARATOR_TESTS only")
     args = ap.parse_args()
+    if args.comparators:
+        return run_comparators(args)
     chosen = {k: v for k, v in MUTATIONS.items() if not args.only or any(o in k for o in args.only)}
     rows = []
     runs = ([("(none: the project as it is)", [])] if not args.skip_baseline else []) + list(chosen.items())
@@ -277,6 +310,28 @@ def main() -> int:
     if not args.no_verify:
         print(f"mutation score (flexarm verify --quick): {len(mutants) - v_survivors} of {len(mutants)} caught")
     return 1 if survivors or v_survivors else 0
+
+
+def run_comparators(args) -> int:
+    """Each of :data:`COMPARATOR_MUTATIONS` against :data:`COMPARATOR_TESTS`; 1 if one survives."""
+    survivors = 0
+    chosen = {k: v for k, v in COMPARATOR_MUTATIONS.items() if not args.only or any(o in k for o in args.only)}
+    for name, edits in [("(none: the project as it is)", [])] + list(chosen.items()):
+        with tempfile.TemporaryDirectory(prefix="flexarm_mutant_") as tmp:
+            copy = tracked_copy(Path(tmp) / "project")
+            mutate(copy, edits)
+            env = env_for(copy)
+            imported_from(copy, env)
+            r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *COMPARATOR_TESTS],
+                               cwd=copy, env=env, capture_output=True, text=True, timeout=args.timeout)
+        failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", r.stdout, re.M)
+        if not edits:
+            print(f"{name}: tests {'pass' if r.returncode == 0 else 'FAIL: ' + ', '.join(failed)}", flush=True)
+            survivors += r.returncode != 0
+            continue
+        survivors += r.returncode == 0
+        print(f"{name}: {'caught by ' + failed[0] if r.returncode else 'NOT CAUGHT'}", flush=True)
+    return 1 if survivors else 0
 
 
 if __name__ == "__main__":
