@@ -252,13 +252,16 @@ def run_settings(controller: str, gains: dict, segments: int, step: float, T_tas
     return st
 
 
-def _evaluate(client, scenario, jobs, timeout):
-    """Run ``jobs`` ``[(tag, settings)]`` on the cluster; ``{tag: (row, files)}`` as they finish."""
+def _evaluate(client, scenario, jobs, timeout, each=None):
+    """Run ``jobs`` ``[(tag, settings)]`` on the cluster, in their order as far as the workers allow
+    (earlier jobs have the higher priority); ``{tag: (row, files)}`` as they finish, each also handed
+    to ``each(tag, result)`` when it does."""
     from dask.distributed import as_completed
 
     from harness.sweep import run_on_worker
 
-    futures = {client.submit(run_on_worker, scenario, st, timeout, True, pure=False): tag for tag, st in jobs}
+    futures = {client.submit(run_on_worker, scenario, st, timeout, True, pure=False, priority=-k): tag
+               for k, (tag, st) in enumerate(jobs)}
     out = {}
     for f in as_completed(futures):
         tag = futures[f]
@@ -267,6 +270,8 @@ def _evaluate(client, scenario, jobs, timeout):
         except Exception as exc:  # the task was lost (its worker died)
             res = {"row": {"status": "failed", "message": f"{type(exc).__name__}: {exc}"}, "files": {}}
         out[tag] = res
+        if each is not None:
+            each(tag, res)
     return out
 
 
@@ -356,25 +361,40 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
             nominal_runs[(c, n, "nominal")] = res
             if not math.isfinite(J):  # every candidate failed: the law runs with its defaults, and says so
                 untuned.append(f"{c}/{n}")
+        if tuning_rows:  # now, so that the tuning is kept if the rest of the study is cut short
+            keys = ["controller", "segments", "candidate"] + sorted({k for r in tuning_rows for k in r} -
+                                                                    {"controller", "segments", "candidate", "status",
+                                                                     "cost_m", "message"}) + ["status", "cost_m",
+                                                                                              "message"]
+            _write_csv(out / "tuning.csv", keys, tuning_rows)
         (out / "gains.json").write_text(json.dumps({"scenario": scenario, "budget": budget, "seed": seed,
                                                     "step": step, "tau_max": tau_max, "gains": tuned,
                                                     "no_stable_candidate": untuned}, indent=2))
         # 2. the tuned laws on every case
+        # case by case (the nominal plant first, every law and size), so that a study cut short has
+        # whole cases; each row goes into comparison.partial.csv as its run ends
         jobs = []
-        for n in segments:
-            for c in controllers:
-                for case, factors in cases:
+        for case, factors in cases:
+            for n in segments:
+                for c in controllers:
                     if (c, n, case) in nominal_runs:
                         continue
                     jobs.append(((c, n, case), run_settings(c, tuned[f"{c}/{n}"], n, step, T, stop, tau_max, factors, {},
                                                        disc_of[n], interval, tolerance)))
         evaluated = len(jobs)
-        done = {**nominal_runs, **_evaluate(client, scenario, jobs, timeout)}
-        for (c, n, case), res in done.items():
+        partial = out / "comparison.partial.csv"
+
+        def each(tag, res):
+            c, n, case = tag
             m, data = _row_metrics(res, T, c)
             rows.append({"controller": c, "case": case, "segments": n, "scenario": scenario, **m})
             if case == "nominal" and data:
                 traces[(c, n)] = read_results(data)
+            _write_csv(partial, COLUMNS, rows)
+
+        for tag, res in nominal_runs.items():
+            each(tag, res)
+        _evaluate(client, scenario, jobs, timeout, each)
         try:
             client.run(_shutdown_worker_runners)
         except Exception:  # noqa: BLE001 - the cluster may be gone
@@ -387,11 +407,7 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
     corder = {name: i for i, (name, _) in enumerate(cases)}
     rows.sort(key=lambda r: (r["segments"], order[r["controller"]], corder[r["case"]]))
     _write_csv(out / "comparison.csv", COLUMNS, rows)
-    if tuning_rows:
-        keys = ["controller", "segments", "candidate"] + sorted({k for r in tuning_rows for k in r} -
-                                                                {"controller", "segments", "candidate", "status",
-                                                                 "cost_m", "message"}) + ["status", "cost_m", "message"]
-        _write_csv(out / "tuning.csv", keys, tuning_rows)
+    (out / "comparison.partial.csv").unlink(missing_ok=True)
     wall = time.perf_counter() - t0
     paths = []
     if figures:

@@ -262,6 +262,47 @@ def test_composite_fast_stabilizer_damps_the_vibration():
     assert rates[1.0] > 2.0 * rates[0.0], rates
 
 
+def test_composite_fast_feedback_is_the_lqr_gain_of_the_linearized_fast_subsystem():
+    """At rest on the held pose (no slow motion, gravity off, so ``z_s = 0``) the fast part of the law,
+    differentiated in the spring angles and rates, is ``-K [phi; dphi]`` with ``K`` python-control's LQR
+    gain of the spring rows of the verification's closed-form linearization (the joints free), state
+    weight ``diag(B, Mt_phi,phi)``, input weight ``eps^2``."""
+    import control
+
+    from harness.verification.linear import linearize
+
+    p = ArmParameters(k_f=0.0)
+    n, N = 2, p.n_segments
+    m_ = n * N
+    theta0 = np.array([0.3, -0.8])
+    law = CompositeControl(p, Trajectory(HOLD, p.L, theta_hold=theta0), 1.0, 2.0, fast_gain=1.0)
+    A, B, _, _ = linearize(p, theta0)
+    nq = n + m_
+    S = np.zeros((m_, m_))  # Phi = S phi within each link
+    for i in range(n):
+        S[i * N:(i + 1) * N, i * N:(i + 1) * N] = np.tril(np.ones((N, N)))
+    Si = np.linalg.inv(S)
+    Af = np.block([[np.zeros((m_, m_)), np.eye(m_)],
+                   [Si @ A[nq + n:2 * nq, n:nq] @ S, Si @ A[nq + n:2 * nq, nq + n:2 * nq] @ S]])
+    Bf = np.vstack([np.zeros((m_, n)), Si @ B[nq + n:2 * nq, :n]])
+    model = ArmModel(p)
+    P = np.zeros((nq, nq))
+    P[:n, :n] = np.eye(n)
+    P[n:, n:] = S
+    Mt = P.T @ model.mass_matrix(model.coordinates_from(theta0, np.zeros((n, N)))) @ P
+    b = p.spring_stiffness().ravel()
+    eps = 1.0 / math.sqrt(b.min())
+    K, _, _ = control.lqr(Af, Bf, np.block([[np.diag(b), np.zeros((m_, m_))], [np.zeros((m_, m_)), Mt[n:, n:]]]),
+                          eps ** 2 * np.eye(n))
+
+    def tau(x):
+        return law.actions(theta0, np.zeros(n), x[:m_].reshape(n, N), x[m_:].reshape(n, N), 0.0).tau
+
+    h = 1e-7
+    Kx = np.column_stack([(tau(h * e) - tau(-h * e)) / (2 * h) for e in np.eye(2 * m_)])
+    np.testing.assert_allclose(-Kx, K, rtol=1e-5, atol=1e-6 * np.abs(K).max())
+
+
 # ------------------------------------------------------------- limits and input
 def test_actuator_limit_clips_each_joint_and_zero_is_no_limit():
     tau = saturate(np.array([5.0, -7.0, 3.0]), np.array([2.0, 4.0, 0.0]))
