@@ -1,13 +1,15 @@
 """Cost of one control step of each law, the paper's argument measured: the energy-based law needs
 the tip kinematics only; computed torque solves the rigid model, the composite law the flexible one.
 
-For each topology (2 x 4, 2 x 16, 2 x 64 by default) and law, the wall time of one evaluation of
+For each topology (2 x 4, 2 x 16, 2 x 64 by default) and law, the time of one evaluation of
 the law from the measured joint and spring angles and rates (``actions``, what the controller FMU's
 doStep runs, desired tips included), the least over ``--repeat`` interleaved rounds of ``--calls`` calls at
 random states along the straight path, and its ratio to the energy-based law's in the same run
-(timings on a loaded machine compare as ratios).
+(timings on a loaded machine compare as ratios). ``--clock cpu`` (the default) times the thread's
+CPU time, which a loaded machine inflates far less than the wall time (the time spent waiting for a
+core is not counted); ``--clock wall`` the wall time.
 
-    python benchmarks/bench_controllers.py [--segments 4 16 64] [--calls 200] [--repeat 5]
+    python benchmarks/bench_controllers.py [--segments 4 16 64] [--calls 200] [--repeat 5] [--clock cpu|wall]
 """
 from __future__ import annotations
 
@@ -34,7 +36,7 @@ def laws(p):
             "composite": CompositeControl(p, traj, 25.0, 10.0)}
 
 
-def time_laws(built, states, calls, repeat):
+def time_laws(built, states, calls, repeat, clock=time.perf_counter):
     """Seconds per call of each law: the least over ``repeat`` rounds, the laws interleaved in every
     round (on a loaded machine the least is the least disturbed, and every law sees the same load)."""
     for law in built.values():
@@ -43,10 +45,10 @@ def time_laws(built, states, calls, repeat):
     best = {name: np.inf for name in built}
     for _ in range(repeat):
         for name, law in built.items():
-            t0 = time.perf_counter()
+            t0 = clock()
             for k in range(calls):
                 law.actions(*states[k % len(states)])
-            best[name] = min(best[name], (time.perf_counter() - t0) / calls)
+            best[name] = min(best[name], (clock() - t0) / calls)
     return best
 
 
@@ -55,9 +57,12 @@ def main(argv=None):
     ap.add_argument("--segments", type=int, nargs="+", default=[4, 16, 64])
     ap.add_argument("--calls", type=int, default=200)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
+                    help="thread CPU time (default) or wall time per call")
     a = ap.parse_args(argv)
+    clock = time.thread_time if a.clock == "cpu" else time.perf_counter
     rng = np.random.default_rng(0)
-    print(f"{'arm':>6} {'law':>16} {'us/step':>10} {'x energy':>9}")
+    print(f"{'arm':>6} {'law':>16} {'us/step':>10} {'x energy':>9}   ({a.clock} time)")
     for N in a.segments:
         p = ArmParameters(n_links=2, n_segments=N)
         states = [(np.array([0.3, -0.6]) + rng.normal(scale=0.05, size=2), rng.normal(scale=0.3, size=2),
@@ -66,7 +71,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         built = laws(p)
         setup = time.perf_counter() - t0
-        times = time_laws(built, states, a.calls, a.repeat)
+        times = time_laws(built, states, a.calls, a.repeat, clock)
         for name, t in times.items():
             print(f"{f'2x{N}':>6} {name:>16} {t * 1e6:10.1f} {t / times['energy']:9.2f}")
         print(f"{'':>6} (setting the laws up took {setup:.2f} s: the composite law's LQR and the "

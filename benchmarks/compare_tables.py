@@ -33,10 +33,14 @@ def _gains(g: dict) -> str:
 
 
 def tables(folder: Path) -> str:
-    rows = list(csv.DictReader(open(folder / "comparison.csv")))
+    path = folder / "comparison.csv"
+    if not path.is_file():  # a study cut short: the cases that finished
+        path = folder / "comparison.partial.csv"
+    rows = list(csv.DictReader(open(path)))
     gains = json.loads((folder / "gains.json").read_text())
     scenario = rows[0]["scenario"] if rows else folder.name
-    lines = [f"### {scenario}", ""]
+    lines = [f"### {scenario}" + (" (cut short: the cases that finished)" if path.name.endswith("partial.csv") else ""),
+             ""]
     tuning = {}
     if (folder / "tuning.csv").is_file():
         for r in csv.DictReader(open(folder / "tuning.csv")):
@@ -46,7 +50,8 @@ def tables(folder: Path) -> str:
     for key, g in gains["gains"].items():
         st = tuning.get(key, [])
         note = " (none stable: defaults)" if key in gains.get("no_stable_candidate", []) else ""
-        lines.append(f"| {key} | {_gains(g)}{note} | {sum(s == 'ok' for s in st)} of {len(st)} |")
+        count = f"{sum(s == 'ok' for s in st)} of {len(st)}" if st else "-"
+        lines.append(f"| {key} | {_gains(g)}{note} | {count} |")
     sizes = sorted({int(r["segments"]) for r in rows})
     for n in sizes:
         lines += ["", f"2x{n}, nominal plant:", "",
