@@ -37,6 +37,9 @@ def tables(folder: Path) -> str:
     if not path.is_file():  # a study cut short: the cases that finished
         path = folder / "comparison.partial.csv"
     rows = list(csv.DictReader(open(path)))
+    order = ["energy", "pd", "pd-zvd", "computed-torque", "composite"]
+    rank = lambda c: order.index(c) if c in order else len(order)  # noqa: E731
+    rows.sort(key=lambda r: (int(r["segments"]), rank(r["controller"])))
     gains = json.loads((folder / "gains.json").read_text())
     scenario = rows[0]["scenario"] if rows else folder.name
     lines = [f"### {scenario}" + (" (cut short: the cases that finished)" if path.name.endswith("partial.csv") else ""),
@@ -47,7 +50,7 @@ def tables(folder: Path) -> str:
             key = f"{r['controller']}/{r['segments']}"
             tuning.setdefault(key, []).append(r["status"])
     lines += ["| law / bars | tuned gains | stable tuning runs |", "|---|---|---|"]
-    for key, g in gains["gains"].items():
+    for key, g in sorted(gains["gains"].items(), key=lambda kv: (int(kv[0].split("/")[1]), rank(kv[0].split("/")[0]))):
         st = tuning.get(key, [])
         note = " (none stable: defaults)" if key in gains.get("no_stable_candidate", []) else ""
         count = f"{sum(s == 'ok' for s in st)} of {len(st)}" if st else "-"
@@ -65,10 +68,13 @@ def tables(folder: Path) -> str:
                              f"{_f(r['max_tip_error_m'])} | {_f(r['residual_vibration_m'])} | {_f(r['settling_time_s'])} | "
                              f"{_f(r['peak_torque_Nm'])} | {_f(r['control_effort_N2m2s'])} | "
                              f"{_f(r['actuator_work_J'])} | {passive} |")
+        laws = list(dict.fromkeys(r["controller"] for r in rows))
+        if not any(int(r["segments"]) == n and r["case"] != "nominal" for r in rows):
+            lines += ["", f"2x{n}, mismatched plants: no case finished."]
+            continue
         lines += ["", f"2x{n}, mismatched plants (payload x EI grid and friction off):", "",
                   "| law | stable | RMS tip error (m) | residual vibration (m) | unstable or failed at |",
                   "|---|---|---|---|---|"]
-        laws = list(dict.fromkeys(r["controller"] for r in rows))
         for c in laws:
             mine = [r for r in rows if int(r["segments"]) == n and r["controller"] == c and r["case"] != "nominal"]
             if not mine:
