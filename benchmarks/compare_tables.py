@@ -62,7 +62,10 @@ def tables(folder: Path) -> str:
                   "peak torque (N m) | effort (N^2 m^2 s) | positive work (J) | passive |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
-            if int(r["segments"]) == n and r["case"] == "nominal":
+            if int(r["segments"]) == n and r["case"] == "nominal" and r["status"] != "ok":
+                # the metrics of a run that did not finish describe its start only: not shown
+                lines.append(f"| {r['controller']} | {r['status']}: {r['message'][:90]} |" + " |" * 8)
+            elif int(r["segments"]) == n and r["case"] == "nominal":
                 passive = {"true": "yes", "false": "no", "": "n/a"}[r["passive"]]
                 lines.append(f"| {r['controller']} | {r['status']} | {_f(r['rms_tip_error_m'])} | "
                              f"{_f(r['max_tip_error_m'])} | {_f(r['residual_vibration_m'])} | {_f(r['settling_time_s'])} | "
