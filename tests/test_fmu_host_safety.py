@@ -341,14 +341,16 @@ def test_each_fmu_runs_the_model_code_it_carries(plant_2x4, tmp_path):
     assert anchor in text
     slave.write_text(text.replace(anchor, anchor + '        v("W_in")[...] += 12345.0  # the marker\n'))
     root = Path(__file__).resolve().parent.parent
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(src), str(root)])}
+    # numba off: the marked copy is another package, whose kernels would compile afresh (a minute
+    # and more); which model code runs is the same question with the numpy kernels
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(src), str(root)]), "FLEXARM_COMPILED": "0"}
     build = subprocess.run([sys.executable, "-c", "import sys; from harness.build import build_plant; "
                             "import fmu_src; assert fmu_src.__file__.startswith(sys.argv[2]), fmu_src.__file__; "
                             "build_plant(2, 4, 'paper', sys.argv[1])", str(tmp_path / "marked"), str(src)],
                            capture_output=True, text=True, timeout=600, env=env, cwd=str(tmp_path))
     assert build.returncode == 0, build.stderr[-3000:]
     marked = tmp_path / "marked" / "FlexibleArm_2x4.fmu"
-    env = {**os.environ, "PYTHONPATH": str(root)}
+    env = {**os.environ, "PYTHONPATH": str(root), "FLEXARM_COMPILED": "0"}
     for order, expected in (((plant_2x4, marked), [0.0, 12345.0]), ((marked, plant_2x4), [12345.0, 0.0])):
         got, text = _one_process(OWN_CODE, *order, env=env)
         assert got == expected, (order, got, text[-2000:])
