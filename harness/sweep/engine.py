@@ -73,9 +73,12 @@ def _start_client(scheduler: str | None, workers: int | None):
     try:
         # the runs happen in the workers' child processes: profiling the workers' own threads
         # (every 10 ms by default) would only take CPU from them
+        # silence_logs CRITICAL: when a sweep stops (Ctrl-C, SIGTERM) the scheduler closes before its
+        # workers, whose next heartbeat then logs a traceback at ERROR level; what a run did is in
+        # runs.csv, and a worker that dies reaches the sweep as the failed future of its run
         with dask.config.set({"distributed.worker.profile.enabled": False}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=logging.ERROR)
+                                   silence_logs=logging.CRITICAL)
     finally:
         if main:
             signal.signal(signal.SIGINT, old)
