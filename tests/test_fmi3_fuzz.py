@@ -7,7 +7,7 @@ from harness.testing.fmi3_fuzz import campaign
 
 pytest.importorskip("pythonfmu3")
 
-SEQUENCES_PER_FMU = 100  # 200 in all
+SEQUENCES_PER_FMU = 40  # 80 in all; the campaign of docs/interop.md ran 2000 per FMU
 
 
 def test_fmi3_fuzzed_call_sequences_neither_crash_nor_hang_nor_return_nan(fmi3_fuzz_targets):

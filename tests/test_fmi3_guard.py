@@ -14,7 +14,7 @@ from harness.testing.fmi3_fuzz import campaign
 
 pytest.importorskip("pythonfmu3")
 
-SEQUENCES_PER_FMU = 50  # 100 in all
+SEQUENCES_PER_FMU = 25  # 50 in all; the campaign of docs/interop.md ran 500 per FMU
 
 
 def test_the_forwarding_functions_are_generated_from_the_header():

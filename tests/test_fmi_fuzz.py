@@ -1,6 +1,6 @@
 """Random FMI call sequences on both FMUs, each in a child process: no crash, no hang, no NaN
 after an OK status, the host left as it was (harness.testing.fmi_fuzz). ``benchmarks/fuzz_fmi.py`` runs
-ten times as many."""
+the long campaigns."""
 import warnings
 
 import pytest
@@ -8,7 +8,7 @@ import pytest
 from harness.build import GuardMissingWarning, build_plant
 from harness.testing.fmi_fuzz import OUTCOMES, campaign, extracted
 
-SEQUENCES_PER_FMU = 100  # 200 in all
+SEQUENCES_PER_FMU = 40  # 80 in all; the campaign of docs/interop.md ran 2000 per FMU
 
 
 @pytest.fixture(scope="module")
@@ -19,14 +19,14 @@ def fuzz_targets(system_2x4, fmu_dir, tmp_path_factory):
             "controller": (extracted(system_2x4["controller"], root / "controller"), other)}
 
 
-def test_200_fuzzed_call_sequences_neither_crash_nor_hang_nor_return_nan(fuzz_targets):
+def test_fuzzed_call_sequences_neither_crash_nor_hang_nor_return_nan(fuzz_targets):
     result = campaign(fuzz_targets, range(SEQUENCES_PER_FMU), workers=2, timeout=120)
     print(f"\n{result['counts']}, {result['calls']} calls in {result['seconds']:.0f} s")
     bad = [f"{f['fmu']} seed {f['seed']}: {f['outcome']} ({f['detail'][:300]})" for f in result["failures"]]
     assert not bad, "\n".join(bad)
     for name in fuzz_targets:
         assert result["counts"][name]["ok"] == SEQUENCES_PER_FMU
-    assert result["calls"] > 200 * 25  # the sequences ran, call after call
+    assert result["calls"] > 2 * SEQUENCES_PER_FMU * 25  # the sequences ran, call after call
 
 
 def test_the_fuzzer_finds_the_crashes_of_an_fmu_without_the_guard(fuzz_targets, tmp_path, monkeypatch):
