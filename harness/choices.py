@@ -26,6 +26,6 @@ CONTROLLERS = ("energy", "pd", "pd-zv", "pd-zvd", "computed-torque", "computed-t
                "composite", "composite-zv", "composite-zvd", "energy-joints")
 #: ``flexarm compare``'s defaults: the laws compared, the tuning runs per law, the communication step (s).
 COMPARE_CONTROLLERS = ("energy", "pd", "pd-zvd", "computed-torque", "composite")
-COMPARE_BUDGET = 8
+COMPARE_BUDGET = 12
 COMPARE_STEP = 1e-3
 COMPARE_TOLERANCE = 1e-6

@@ -43,7 +43,7 @@ def add_compare_parser(sub) -> None:
                    help="the task every law tracks: straight (eq. 18), loop (eq. 19) or rest (the straight line "
                         "in 1 s, then at rest)")
     p.add_argument("--out", required=True, metavar="DIR",
-                   help="output folder: comparison.csv, comparison.md, gains.json, tuning.csv, figures (required)")
+                   help="output folder: comparison.csv, comparison.md, gains.json, tuning.csv, figures")
     p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
                    help=f"comma-separated (default {','.join(DEFAULT_CONTROLLERS)})")
     p.add_argument("--mismatch", action="append", metavar="NAME=LOW:HIGH:N",

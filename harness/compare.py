@@ -2,20 +2,22 @@
 
 The study, for one scenario and each number of bars per link asked for:
 
-1. **Tuning** on the nominal plant: every controller gets the same budget of closed-loop runs,
-   ``budget`` candidates of its gains drawn by one seeded Latin hypercube in the log of the
-   ranges of :data:`GAIN_RANGES` (the first candidate is the law's default), and keeps the one of
-   least :func:`cost` (RMS tip error plus residual vibration, m; a run that fails or goes
-   unstable costs infinity). The winners go to ``DIR/gains.json``; ``gains=`` (``--gains FILE``)
-   skips the tuning and runs with those.
+1. **Tuning** on the nominal plant: every controller gets the same budget of closed-loop runs in
+   two rounds, seeded: the law's default and a Latin hypercube in the log of the ranges of
+   :data:`GAIN_RANGES` (half the budget, rounded up), then a hypercube in a box about the first
+   round's winner (:func:`refined_candidates`); it keeps the candidate of least :func:`cost` (RMS
+   tip error plus residual vibration, m; a run that fails or goes unstable costs infinity). The
+   winners go to ``DIR/gains.json``; ``gains=`` (``--gains FILE``) skips the tuning and runs with those.
 2. **Robustness**: the tuned controllers on plants that differ from their nominal model, the
    grid of ``--mismatch NAME=LOW:HIGH:N`` factors on plant parameters (``m_payload=0.5:2:5`` is
    -50 % .. +100 % payload; ``EI=0.7:1.3:5``; ``k_f=0:1:2`` friction off and on), the
    controllers keeping their nominal model.
 
 Fairness, enforced here: every law runs in the same torque system, at the same communication
-step, with the same actuator limit ``tau_max`` and the same stop time; the tuning budget, seed and
-cost are the same for all. Every run is a ``flexarm simulate`` run through the FMUs on the same
+step, with the same actuator limit ``tau_max`` and the same stop time, and is judged unstable by
+the same monitor (divergence: a spring angle past 90 degrees or a joint past 1e3 rad/s; the
+energy-based law's passivity is reported, not used to stop it); the tuning budget, seed and cost
+are the same for all. Every run is a ``flexarm simulate`` run through the FMUs on the same
 Dask engine (and guarded runner) as ``flexarm sweep``.
 
 Writes ``DIR/comparison.csv`` (:data:`COLUMNS`, one row per controller and case),
@@ -50,7 +52,7 @@ GAIN_RANGES = {
 }
 #: Defaults of the study.
 DEFAULT_CONTROLLERS = ("energy", "pd", "pd-zvd", "computed-torque", "composite")
-DEFAULT_BUDGET = 8
+DEFAULT_BUDGET = 12
 DEFAULT_STEP = 1e-3
 #: The plant's relative tolerance in the study: at 2x16 half the CPU time of the scenarios' 1e-8, with
 #: the same RMS tip error to 1e-5 relative (computed torque and the energy-based law, straight path).
@@ -137,21 +139,43 @@ def parse_sizes(items, discretization: str = "paper") -> list:
 def candidates(name: str, budget: int, seed: int) -> list:
     """``budget`` gain sets of ``name``: its defaults first, then a Latin hypercube in the log of
     :data:`GAIN_RANGES` (seeded: the same draws for every rerun)."""
+    default = default_gains(name)
+    return ([default] + _hypercube(name, budget - 1, seed))[:budget]
+
+
+def refined_candidates(name: str, centre: dict | None, count: int, seed: int) -> list:
+    """The second round of the tuning: ``count`` gain sets of ``name`` drawn by a seeded Latin
+    hypercube in a box about ``centre`` (the first round's winner) a quarter of each gain's log
+    range wide on either side (shifted to stay inside the range); over the whole range again when
+    the first round had no stable candidate (``centre`` None)."""
+    if centre is None:
+        return _hypercube(name, count, seed)
+    ranges = gain_ranges(name)
+    box = {}
+    for k, (lo, hi) in ranges.items():
+        c = centre[k][0] if isinstance(centre[k], list) else centre[k]
+        half = 0.25 * (math.log(hi) - math.log(lo))
+        a = min(max(math.log(c) - half, math.log(lo)), math.log(hi) - 2.0 * half)
+        box[k] = (math.exp(a), math.exp(a + 2.0 * half))
+    return _hypercube(name, count, seed, box)
+
+
+def _hypercube(name: str, count: int, seed: int, box: dict | None = None) -> list:
+    """``count`` gain sets, a seeded Latin hypercube in the log of ``box`` (default: the law's
+    :data:`GAIN_RANGES`); a joint gain is drawn for the shoulder, the elbow keeps the default's ratio to it."""
     from scipy.stats import qmc
 
-    ranges = gain_ranges(name)
+    ranges = box or gain_ranges(name)
     default = default_gains(name)
-    out = [default]
-    if budget > 1:
-        sample = qmc.LatinHypercube(d=len(ranges), seed=seed).random(budget - 1)
-        for row in sample:
+    out = []
+    if count > 0:
+        for row in qmc.LatinHypercube(d=len(ranges), seed=seed).random(count):
             g = {}
             for u, (k, (lo, hi)) in zip(row, ranges.items()):
                 v = float(math.exp(math.log(lo) + u * (math.log(hi) - math.log(lo))))
-                # a joint gain is drawn for the shoulder; the elbow keeps the default's ratio to it
                 g[k] = [v, v * default[k][1] / default[k][0]] if isinstance(default[k], list) else v
             out.append(g)
-    return out[:budget]
+    return out
 
 
 def default_gains(name: str) -> dict:
@@ -237,7 +261,7 @@ def run_settings(controller: str, gains: dict, segments: int, step: float, T_tas
     st = {"controller": controller, "segments": int(segments), "discretization": discretization,
           "step": float(step), "T_task": float(T_task),
           "stop_time": float(stop_time),
-          "coupling": "gauss-seidel", **plant}
+          "coupling": "gauss-seidel", "monitor": "divergence", **plant}
     if output_interval is not None:
         st["output_interval"] = float(output_interval)
     if tolerance is not None:
@@ -336,25 +360,36 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
     client, cluster = _start_client(scheduler, workers)
     tuning_rows, rows, traces = [], [], {}
     try:
-        # 1. tuning on the nominal plant, every law with the same budget
-        jobs = []
-        for n in segments:
-            for c in controllers:
-                if f"{c}/{n}" in tuned:
-                    continue
-                for k, g in enumerate(candidates(c, budget, seed)):
-                    jobs.append(((c, n, k, json.dumps(g)), run_settings(c, g, n, step, T, stop, tau_max, {}, {},
-                                                                       disc_of[n], interval, tolerance)))
-        done = _evaluate(client, scenario, jobs, timeout)
+        # 1. tuning on the nominal plant, every law with the same budget, in two rounds: the defaults
+        # and a hypercube over the whole ranges, then a hypercube about each law's best so far
         best = {}
-        for (c, n, k, gj), res in sorted(done.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2])):
-            m, _ = _row_metrics(res, T, c)
-            J = cost(m)
-            tuning_rows.append({"controller": c, "segments": n, "candidate": k, **json.loads(gj), "status": m["status"],
-                                "cost_m": J, "message": m.get("message", "")})
-            if (c, n) not in best or J < best[(c, n)][0]:
-                # the winner's run is the nominal case: the same settings, run once
-                best[(c, n)] = (J, json.loads(gj), res)
+        first = (budget + 1) // 2
+        for round_ in (1, 2):
+            jobs = []
+            for n in segments:
+                for c in controllers:
+                    if f"{c}/{n}" in tuned:
+                        continue
+                    if round_ == 1:
+                        draws = candidates(c, first, seed)
+                    else:
+                        J0, g0, _ = best.get((c, n), (math.inf, None, None))
+                        draws = refined_candidates(c, g0 if math.isfinite(J0) else None, budget - first, seed + 1)
+                    base_k = 0 if round_ == 1 else first
+                    for k, g in enumerate(draws):
+                        jobs.append(((c, n, base_k + k, json.dumps(g)), run_settings(
+                            c, g, n, step, T, stop, tau_max, {}, {}, disc_of[n], interval, tolerance)))
+            if not jobs:
+                continue
+            done = _evaluate(client, scenario, jobs, timeout)
+            for (c, n, k, gj), res in sorted(done.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2])):
+                m, _ = _row_metrics(res, T, c)
+                J = cost(m)
+                tuning_rows.append({"controller": c, "segments": n, "candidate": k, "round": round_, **json.loads(gj),
+                                    "status": m["status"], "cost_m": J, "message": m.get("message", "")})
+                if (c, n) not in best or J < best[(c, n)][0]:
+                    # the winner's run is the nominal case: the same settings, run once
+                    best[(c, n)] = (J, json.loads(gj), res)
         untuned = []
         nominal_runs = {}
         for (c, n), (J, g, res) in best.items():
@@ -363,10 +398,10 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
             if not math.isfinite(J):  # every candidate failed: the law runs with its defaults, and says so
                 untuned.append(f"{c}/{n}")
         if tuning_rows:  # now, so that the tuning is kept if the rest of the study is cut short
-            keys = ["controller", "segments", "candidate"] + sorted({k for r in tuning_rows for k in r} -
-                                                                    {"controller", "segments", "candidate", "status",
-                                                                     "cost_m", "message"}) + ["status", "cost_m",
-                                                                                              "message"]
+            tuning_rows.sort(key=lambda r: (controllers.index(r["controller"]), r["segments"], r["candidate"]))
+            fixed = ["controller", "segments", "candidate", "round"]
+            keys = fixed + sorted({k for r in tuning_rows for k in r} - set(fixed) - {"status", "cost_m", "message"}) \
+                + ["status", "cost_m", "message"]
             _write_csv(out / "tuning.csv", keys, tuning_rows)
         (out / "gains.json").write_text(json.dumps({"scenario": scenario, "budget": budget, "seed": seed,
                                                     "step": step, "tau_max": tau_max, "gains": tuned,

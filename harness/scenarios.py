@@ -75,6 +75,11 @@ class Scenario:
     controller: str = "energy"
     gains: dict = field(default_factory=dict)
     nominal: dict = field(default_factory=dict)
+    #: How a run is judged unstable (:data:`MONITORS`): ``coupling``, the energy-based law's system
+    #: by the energy its coupling creates (:func:`energy_monitor`) and the other laws by divergence;
+    #: ``divergence``, every law by divergence alone (:func:`harness.controllers.law_monitor`), as
+    #: ``flexarm compare`` judges all laws alike.
+    monitor: str = "coupling"
 
     def arm_parameters(self) -> ArmParameters:
         return ArmParameters(n_links=2, n_segments=self.n_segments,
@@ -102,6 +107,9 @@ class Scenario:
         ctrl.update(controller_parameters(self.controller, p.replace(**self.nominal), self.Kc, self.Cc, self.gains))
         return {"plant": plant, "controller": ctrl}
 
+
+#: The stability monitors a run can be judged by (:attr:`Scenario.monitor`).
+MONITORS = ("coupling", "divergence")
 
 SCENARIOS = {
     "straight": Scenario("straight", STRAIGHT, T_task=2.0, stop_time=2.0, Kc=4e5, Cc=0.0),
@@ -135,6 +143,8 @@ def make_scenario(name: str, **overrides) -> Scenario:
         controller_parameters(sc.controller, sc.arm_parameters().replace(**sc.nominal), sc.Kc, sc.Cc, sc.gains)
     if sc.integrator not in METHODS:
         raise ParameterError("integrator", sc.integrator, f"must be one of {', '.join(METHODS)}")
+    if sc.monitor not in MONITORS:
+        raise ParameterError("monitor", sc.monitor, f"must be one of {', '.join(MONITORS)}")
     for k in ("Kc", "Cc", "T_task", "stop_time", "tolerance"):
         v = getattr(sc, k)
         if not math.isfinite(v) or v < 0 or (v == 0 and k != "Cc"):
@@ -395,7 +405,8 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
 
         # the energy monitor reads the law's ledger with a damper that only dissipates; the energy-based
         # law through the joints alone books the moments it does not apply there, with either sign
-        monitor = energy_monitor(Kc=sc.Kc) if controller_spec(sc.controller).interface else law_monitor()
+        monitor = (energy_monitor(Kc=sc.Kc) if controller_spec(sc.controller).interface and sc.monitor == "coupling"
+                   else law_monitor())
         extra.update({"controller": sc.controller, "step": step, "coupling": coupling, "ssp": str(paths["ssp"]),
                       "tag": topology_tag(2, sc.n_segments, sc.discretization)})
         try:

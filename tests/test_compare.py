@@ -58,6 +58,35 @@ def test_tuning_draws_are_seeded_and_the_budget_is_the_same_for_every_law():
     assert compare.candidates("pd", 5, seed=3) != compare.candidates("pd", 5, seed=4)
 
 
+@pytest.mark.parametrize("name", ["energy", "pd", "composite"])
+def test_the_second_round_draws_about_the_first_rounds_winner(name):
+    """Each gain within a quarter of its log range of the winner's (the box shifted inside the range
+    at its edges), seeded; over the whole range when the first round had no stable candidate."""
+    ranges = compare.gain_ranges(name)
+    for where in (0.5, 0.0, 1.0):  # the middle of each range, its low and its high end
+        centre = {k: math.exp(math.log(lo) + where * (math.log(hi) - math.log(lo))) for k, (lo, hi) in ranges.items()}
+        default = compare.default_gains(name)
+        centre = {k: [v, v * default[k][1] / default[k][0]] if isinstance(default[k], list) else v
+                  for k, v in centre.items()}
+        draws = compare.refined_candidates(name, centre, 6, seed=1)
+        assert draws == compare.refined_candidates(name, centre, 6, seed=1) and len(draws) == 6
+        for g in draws:
+            for k, (lo, hi) in ranges.items():
+                v = g[k][0] if isinstance(g[k], list) else g[k]
+                c = centre[k][0] if isinstance(centre[k], list) else centre[k]
+                width = math.log(hi) - math.log(lo)
+                assert lo * (1 - 1e-12) <= v <= hi * (1 + 1e-12)
+                assert abs(math.log(v / c)) <= 0.5 * width + 1e-9  # shifted at an edge: at most half the range
+                if where == 0.5:
+                    assert abs(math.log(v / c)) <= 0.25 * width + 1e-9
+                if isinstance(g[k], list):
+                    assert g[k][1] / g[k][0] == pytest.approx(default[k][1] / default[k][0])
+    spread = compare.refined_candidates(name, None, 8, seed=1)
+    k0, (lo, hi) = next(iter(ranges.items()))
+    values = [g[k0][0] if isinstance(g[k0], list) else g[k0] for g in spread]
+    assert min(values) < math.exp(math.log(lo) + 0.25 * (math.log(hi) - math.log(lo))) < max(values)
+
+
 @pytest.mark.parametrize("item", ["EI=1:2", "L=0.5:1:3", "EI=2:1:3", "EI=a:1:3", "nope=1:2:3"])
 def test_bad_mismatch_is_refused(item):
     with pytest.raises(ParameterError):
@@ -117,7 +146,7 @@ def test_compare_end_to_end_small(tmp_path):
     gains = json.loads((out / "gains.json").read_text())
     assert set(gains["gains"]) == {"energy/2", "computed-torque/2"} and gains["budget"] == 2
     tuning = list(csv.DictReader(open(out / "tuning.csv")))
-    assert len(tuning) == 4
+    assert len(tuning) == 4 and [r["round"] for r in tuning] == ["1", "2", "1", "2"]
     md = (out / "comparison.md").read_text()
     assert "Nominal plant, 2x2" in md and "Mismatched plants" in md
     assert (out / "nominal_2x2.png").is_file() and (out / "robustness_rms_tip_error_m_2x2.png").is_file()
