@@ -37,7 +37,7 @@ def tables(folder: Path) -> str:
     if not path.is_file():  # a study cut short: the cases that finished
         path = folder / "comparison.partial.csv"
     rows = list(csv.DictReader(open(path)))
-    order = ["energy", "pd", "pd-zvd", "computed-torque", "composite"]
+    order = ["energy", "energy-joints", "pd", "pd-zvd", "computed-torque", "composite"]
     rank = lambda c: order.index(c) if c in order else len(order)  # noqa: E731
     rows.sort(key=lambda r: (int(r["segments"]), rank(r["controller"])))
     gains = json.loads((folder / "gains.json").read_text())

@@ -1,6 +1,7 @@
 """Mutation score: does the verification catch physics errors that keep the energy books balanced?
 
     python benchmarks/mutation.py [--only NAME ...] [--no-verify | --no-tests] [--timeout 1800] [--logs DIR]
+                                  [--cold-cache]
 
 Each mutation changes the physics in a copy of the project's tracked files (every copy of the law
 in question: the numpy model and the compiled kernels alike, so that no test comparing the two
@@ -294,6 +295,9 @@ def main() -> int:
     ap.add_argument("--timeout", type=float, default=1800.0, help="per run, s")
     ap.add_argument("--skip-baseline", action="store_true")
     ap.add_argument("--logs", type=Path, help="folder for each run's output (pytest's, verify's progress)")
+    ap.add_argument("--cold-cache", action="store_true",
+                    help="each run with an empty numba cache (NUMBA_CACHE_DIR), as a developer's first run of an error "
+                         "never compiled before: every kernel compiles from scratch")
     ap.add_argument("--focused", action="store_true",
                     help="also run the tests against independent references without -x, and list those that fail")
     ap.add_argument("--comparators", action="store_true",
@@ -314,6 +318,8 @@ def main() -> int:
             copy = tracked_copy(Path(tmp) / "project")
             mutate(copy, edits)
             env = env_for(copy)
+            if args.cold_cache:
+                env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba_cache")
             imported_from(copy, env)
             t_ok, t_first, t_s = (True, "", 0.0) if args.no_tests else run_tests(copy, env, args.timeout, log("pytest"))
             t_cpu = 0.0 if args.no_tests else LAST_CPU_S[0]

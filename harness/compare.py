@@ -21,7 +21,10 @@ are the same for all. Every run is a ``flexarm simulate`` run through the FMUs o
 Dask engine (and guarded runner) as ``flexarm sweep``.
 
 Writes ``DIR/comparison.csv`` (:data:`COLUMNS`, one row per controller and case),
-``DIR/tuning.csv`` (every candidate), ``DIR/gains.json``, ``DIR/comparison.md`` and figures.
+``DIR/tuning.csv`` (every candidate), ``DIR/gains.json``, ``DIR/comparison.md``, the figures,
+``DIR/nominal_runs/<controller>_2x<N>.csv`` (each law's run on the nominal plant, the figures'
+traces) and ``DIR/study.json`` (the settings the figures need: ``python -m harness.compare_figures DIR``
+draws them again).
 """
 from __future__ import annotations
 
@@ -426,6 +429,9 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
             rows.append({"controller": c, "case": case, "segments": n, "scenario": scenario, **m})
             if case == "nominal" and data:
                 traces[(c, n)] = read_results(data)
+                # kept, so that the figures can be drawn again from DIR (harness.compare_figures)
+                (out / "nominal_runs").mkdir(exist_ok=True)
+                (out / "nominal_runs" / f"{c}_2x{n}.csv").write_bytes(data)
             _write_csv(partial, COLUMNS, rows)
 
         for tag, res in nominal_runs.items():
@@ -449,6 +455,8 @@ def run_compare(scenario: str, out_dir, controllers=DEFAULT_CONTROLLERS, mismatc
     if figures:
         from harness.compare_figures import comparison_figures
         paths = comparison_figures(rows, traces, grid, out)
+    (out / "study.json").write_text(json.dumps({"scenario": scenario, "mismatch": grid, "also": also,
+                                                 "controllers": controllers, "segments": segments}, indent=2))
     summary = {"scenario": scenario, "controllers": controllers, "segments": segments,
                "discretization": ", ".join(f"2x{n} {d}" for n, d in sizes), "output_interval": interval,
                "no_stable_candidate": untuned,

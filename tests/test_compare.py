@@ -150,6 +150,14 @@ def test_compare_end_to_end_small(tmp_path):
     md = (out / "comparison.md").read_text()
     assert "Nominal plant, 2x2" in md and "Mismatched plants" in md
     assert (out / "nominal_2x2.png").is_file() and (out / "robustness_rms_tip_error_m_2x2.png").is_file()
+    # the nominal runs are kept, and the figures are drawn again from the folder alone
+    assert sorted(p.name for p in (out / "nominal_runs").iterdir()) == ["computed-torque_2x2.csv", "energy_2x2.csv"]
+    from harness.compare_figures import figures_from_folder
+    for p in (out / "nominal_2x2.png", out / "robustness_rms_tip_error_m_2x2.png"):
+        p.unlink()
+    drawn = figures_from_folder(out)
+    assert {p.name for p in drawn} >= {"nominal_2x2.png", "robustness_rms_tip_error_m_2x2.png"}
+    assert all(p.stat().st_size > 10000 for p in drawn)
     # rerun without tuning, from gains.json: the same co-simulation, the same numbers
     again = tmp_path / "again"
     assert main(["compare", "rest", "--out", str(again), "--controllers", "energy", "--segments", "2",
@@ -173,3 +181,35 @@ def test_controller_is_a_sweep_option():
         parse_spec('scenario = "rest"\n[grid]\ncontroller = ["pd", "lqr"]\n')
     with pytest.raises(SpecError, match="coupling"):
         parse_spec('scenario = "rest"\n[fixed]\ncoupling = "interface-jacobi"\n[grid]\ncontroller = ["pd"]\n')
+
+
+def test_every_law_is_judged_by_the_same_monitor_in_the_study():
+    """The study's runs ask for the divergence monitor, whatever the law; a monitor flexarm does not
+    have is refused, naming it."""
+    from harness.scenarios import make_scenario
+
+    for c in ("energy", "pd", "computed-torque"):
+        gains = compare.default_gains(c)
+        st = compare.run_settings(c, gains, 2, 1e-3, 0.3, 1.3, 0.0, {}, {})
+        assert st["monitor"] == "divergence"
+    assert make_scenario("rest", monitor="divergence").monitor == "divergence"
+    with pytest.raises(ParameterError, match="monitor"):
+        make_scenario("rest", monitor="ledger")
+
+
+def test_the_divergence_monitor_lets_the_energy_law_run_until_it_diverges(tmp_path):
+    """Half the payload and stiff virtual springs at 1e-3 s: the coupling creates energy from 0.05 s
+    on and the energy monitor stops the run there; judged as the study judges every law, it runs on
+    until a spring angle passes 90 degrees (it does diverge: the instability is real)."""
+    from harness.engine.master import CoSimulationUnstable
+    from harness.scenarios import run_scenario
+
+    kw = dict(step=1e-3, Kc=4.3e4, Cc=415.0, m_payload=0.05, stop_time=0.3, figures=False, tolerance=1e-6,
+              output_interval=2e-3)
+    stops = {}
+    for monitor in ("coupling", "divergence"):
+        with pytest.raises(CoSimulationUnstable) as exc:
+            run_scenario("straight", tmp_path / monitor, monitor=monitor, **kw)
+        stops[monitor] = float(str(exc.value).split("at t = ")[1].split(" s")[0]), str(exc.value)
+    assert "created" in stops["coupling"][1] and "spring angle" in stops["divergence"][1]
+    assert stops["coupling"][0] < stops["divergence"][0]
