@@ -329,7 +329,8 @@ def make_parser() -> argparse.ArgumentParser:
     c.add_argument("ssp", metavar="SYSTEM.ssp", help="the system (SSP 1.0)")
     c.add_argument("--stop-time", metavar="T", default=None,
                    help="end of the run in s (default: the system's default experiment)")
-    c.add_argument("--step", metavar="H", required=True, help="communication step in s; must divide the run")
+    c.add_argument("--step", metavar="H", required=True, help="communication step in s; must divide the run "
+                                                               "(required)")
     c.add_argument("--coupling", choices=COUPLINGS, default="gauss-seidel",
                    help="jacobi: every element steps with the inputs of t; gauss-seidel: the "
                         "elements step one after the other in the order of the system's elements "

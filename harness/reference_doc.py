@@ -185,7 +185,7 @@ def cli_markdown(parser: argparse.ArgumentParser | None = None) -> str:
             if isinstance(a, argparse._HelpAction):
                 continue
             what = _cell((a.help or "") % {"default": a.default} if a.help and "%(" in a.help else a.help or "")
-            if a.required and a.option_strings:
+            if a.required and a.option_strings and "(required)" not in what:
                 what = (what + " (required)").strip()
             names = ", ".join(f"`{o}`" for o in a.option_strings) or f"`{a.metavar or a.dest}` (positional)"
             out.append(f"| {names} | {_value(a)} | {_default(a)} | {what} |")
