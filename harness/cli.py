@@ -363,8 +363,26 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
     print(f"flexarm: warning: {message}", file=sys.stderr)
 
 
+def _stacks_on_sigusr1() -> None:
+    """``kill -USR1 PID`` prints the stack of every thread of a running command to stderr (where a
+    run that does not end is waiting); only where it changes nothing else: the main thread, and
+    SIGUSR1 not taken by the caller."""
+    import faulthandler
+    import threading
+
+    usr1 = getattr(signal, "SIGUSR1", None)
+    if usr1 is None or threading.current_thread() is not threading.main_thread():
+        return
+    if signal.getsignal(usr1) in (signal.SIG_DFL, None):
+        try:
+            faulthandler.register(usr1, all_threads=True)
+        except (ValueError, OSError, RuntimeError, AttributeError):  # no usable stderr (a GUI host's embedding)
+            pass
+
+
 def main(argv=None) -> int:
     args = make_parser().parse_args(argv)
+    _stacks_on_sigusr1()
     old_show = warnings.showwarning
     warnings.showwarning = _show_warning  # warnings for users, in one line
     try:

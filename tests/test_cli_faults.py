@@ -81,6 +81,26 @@ def test_sigterm_stops_simulate_like_ctrl_c(tmp_path):
     assert _leftovers(tmpdir) == []
 
 
+def test_sigusr1_prints_where_every_thread_is_and_the_run_goes_on(tmp_path):
+    """``kill -USR1`` on a running command: every thread's stack on stderr (where a run that does
+    not end is waiting), and the run is not disturbed: SIGTERM then stops it as usual."""
+    tmpdir, env = _env(tmp_path)
+    out = tmp_path / "loop"
+    proc = subprocess.Popen(FLEXARM + ["simulate", "loop", "--out", str(out), "--quiet"], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for(lambda: (out / "results.csv").exists() or proc.poll() is not None, what="results.csv")
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(1.0)
+    finally:
+        if proc.poll() is not None:
+            pytest.fail(f"the run ended on SIGUSR1: {proc.communicate()[1][-2000:]}")
+    _, stderr = _terminate_when(proc, lambda: _rows(out / "results.csv"), "results.csv to grow")
+    assert ("Current thread" in stderr or "Thread 0x" in stderr) and 'File "' in stderr, stderr[-3000:]
+    assert "harness/engine/master.py" in stderr, stderr[-3000:]  # the main thread, in the master's loop
+    assert proc.returncode == 143 and "terminated (SIGTERM) at t = " in stderr, stderr[-3000:]
+
+
 def test_sigterm_stops_cosim_like_ctrl_c(system_2x4, tmp_path):
     tmpdir, env = _env(tmp_path)
     out = tmp_path / "cosim"

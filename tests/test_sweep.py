@@ -139,7 +139,14 @@ def test_a_grid_sweep_equals_single_runs_records_unstable_runs_and_resumes(tmp_p
     while time.time() < deadline and not ((out / "runs.csv").exists() and len(rows_of(out / "runs.csv")) >= 3):
         time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C at a terminal: the whole process group
-    stdout, stderr = proc.communicate(timeout=120)
+    try:
+        stdout, stderr = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:  # say where it waits: every thread's stack (kill -USR1), then stop it
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(3)
+        os.killpg(proc.pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate()
+        pytest.fail(f"the sweep did not stop within 120 s of Ctrl-C; its threads:\n{stderr[-20000:]}")
     assert proc.returncode == 130 and "flexarm: interrupted; the runs that finished are in" in stderr, stderr
     assert "Traceback" not in stderr and len(rows_of(out / "runs.csv")) == 3
     # the same command again runs the one left
