@@ -126,6 +126,13 @@ def _metrics_of(csv_path):
             "passivity_min_J": float(np.min(ck.passivity_observer(r))), "end_time_s": float(r["time"][-1])}
 
 
+def _as_from_a_terminal():
+    """In the child before it starts: Ctrl-C handled as a command started at a terminal has it (the
+    default action, not blocked), whatever this test process inherited or a library in it changed."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def test_a_grid_sweep_equals_single_runs_records_unstable_runs_and_resumes(tmp_path, capsys):
     spec_path = tmp_path / "grid.toml"
     spec_path.write_text(GRID)
@@ -134,7 +141,7 @@ def test_a_grid_sweep_equals_single_runs_records_unstable_runs_and_resumes(tmp_p
     env = {**ENV, "FLEXARM_SWEEP_FAULT": json.dumps({"hang": {"coupling": "jacobi", "Kc": 4e5}})}
     proc = subprocess.Popen(FLEXARM + ["sweep", str(spec_path), "--out", str(out), "--workers", "2", "--keep-runs"],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_as_from_a_terminal)
     deadline = time.time() + 120
     while time.time() < deadline and not ((out / "runs.csv").exists() and len(rows_of(out / "runs.csv")) >= 3):
         time.sleep(0.2)
