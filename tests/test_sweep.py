@@ -128,7 +128,9 @@ def _metrics_of(csv_path):
 
 def _as_from_a_terminal():
     """In the child before it starts: Ctrl-C handled as a command started at a terminal has it (the
-    default action, not blocked), whatever this test process inherited or a library in it changed."""
+    default action, not blocked), whatever this test process inherited: a shell without job control
+    starts a background job with SIGINT ignored, and every child inherits that (the sweep then
+    rightly ignores Ctrl-C)."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
