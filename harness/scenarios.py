@@ -353,7 +353,8 @@ def run_scenario(name: str, out_dir, step: float = DEFAULT_STEP, coupling: str =
     ``engine`` is ``"fmpy"`` (the project's master on the FMUs), ``"libcosim"``
     (the same ``.ssp`` in DNV's libcosim, Jacobi coupling) or ``"reference"`` (the
     monolithic ODE, no FMI); both co-simulation engines stop an unstable run with the
-    same :func:`energy_monitor`. ``output_interval`` (s) defaults to
+    same monitor, chosen by the scenario's ``monitor`` (:attr:`Scenario.monitor`: the energy-based
+    law's coupling energy, :func:`energy_monitor`, or divergence alone). ``output_interval`` (s) defaults to
     :func:`output_interval_for` the step. ``systems`` (engine ``"fmpy"``): take the FMUs and
     the system from this :class:`PreparedSystems` instead of building them into ``build_dir``
     (many runs in one process). ``overrides`` go to :func:`make_scenario`.
