@@ -23,7 +23,7 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTH
 #: Plain ```sh blocks that this test does not run, by (file, first command), and what runs them.
 RUN_ELSEWHERE = {
     ("README.md", "pip install -e '.[test]' && flexarm verify"): ".ci/run (the install) and tests/test_checks.py",
-    ("README.md", "python -m pytest -q"): ".ci/run",
+    ("README.md", "python -m pytest -q -n 2"): ".ci/run",
     ("docs/sweep.md", "flexarm sweep examples/sweeps/payload_gain.toml --out payload"): "tests/test_sweep.py",
     ("docs/sweep.md", "dask scheduler --port 8786"): "tests/test_sweep.py",
     ("docs/cli.md", "flexarm build --links 2 --segments 4 --out fmus"): "tests/test_cosim_cli.py",
@@ -95,6 +95,23 @@ def test_the_command_runs(path, line, workdir):
         return
     res = subprocess.run(shortened(cmd), cwd=workdir, env=ENV, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, f"{path}: {line}\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}"
+
+
+def test_ci_runs_the_readmes_test_command_after_installing_from_the_projects_files():
+    """CI (`.ci/run`) is the README's set-up: the install from pyproject.toml, then exactly the
+    README's test command (``python`` spelled ``python3``), whose plugins the test extra declares."""
+    readme_block = next(lines for path, info, lines in blocks()
+                        if path == "README.md" and lines[0].startswith("pip install -e"))
+    test_command = next(ln for ln in readme_block if "pytest" in ln)
+    ci = [ln.strip() for ln in (ROOT / ".ci" / "run").read_text().splitlines()
+          if ln.strip() and not ln.lstrip().startswith("#")]
+    assert ci[-1] == test_command.replace("python -m", "python3 -m", 1), (ci[-1], test_command)
+    assert "python3 -m pip install --quiet -e '.[test]'" in ci
+    if " -n " in test_command:  # pytest-xdist runs the suite on several cores
+        tomllib = pytest.importorskip("tomllib")  # Python 3.11 and newer
+
+        extra = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]["test"]
+        assert any(req.startswith("pytest-xdist") for req in extra), extra
 
 
 # ------------------------------------------------------------------ docs/reference.md
