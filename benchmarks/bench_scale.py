@@ -1,6 +1,6 @@
 """Cost as the segments grow: the plant FMU alone, the closed loop, and MuJoCo on the same chain.
 
-    python benchmarks/bench_scale.py [--part plant release mujoco closed-loop] [--segments 4 16 64 256]
+    python benchmarks/bench_scale.py [--part plant overhead release mujoco closed-loop] [--segments 4 16 64 256]
                                      [--json FILE]
 
 * ``plant``: the plant FMU alone through fmpy with the FMU's defaults (integrator ``auto``,
@@ -8,6 +8,8 @@
   from the linear cantilever's bend (tip rotation 5e-3 rad, hubs at rest), communication step
   1e-3 s, 1 s simulated; wall time per simulated second of the stepping (load and
   initialization excluded) and the growth exponent fitted over N >= 16.
+* ``overhead`` (not in the default set): the plant FMU at rest, where there is nothing to
+  integrate: what one communication step costs the FMU and its host (us per step).
 * ``release``: the motions that make an arm highly flexible. The plant FMU with its defaults,
   2 links, second-order, link 1 released from a uniform bend of 0.02 rad per spring (0.32 rad
   at the tip of 16 bars, 1.28 at 64) and of 0.005 rad, link 2 straight, so that the hubs slide;
@@ -20,7 +22,8 @@
   and factorizations per simulated second: ``PlantSimulator.stats``); and its accuracy, the
   largest distance of the last tip from the same FMU run at tolerance ``--release-ref-tolerance``
   (1e-10) relative to the tip's swing (target 1e-3). That reference run must complete (no
-  fmi2Discard); its wall time is reported too.
+  fmi2Discard); its wall time is reported too. ``--release-tolerance`` times the cases at
+  another FMU tolerance (the targets are judged at the default only).
 * ``mujoco``: the same chain in MuJoCo and in the plant library (paper discretization, the
   exact mapping of ``harness.verification.mujoco_chain``; friction off, Rayleigh damping on; a bend of
   1e-4 rad per spring at most, where MuJoCo's linear springs and the model's ``b sin(phi)``
@@ -92,6 +95,39 @@ def plant_fmu(segments, stop_time: float = 1.0, build_dir=None) -> list:
     return rows
 
 
+def step_overhead(segments, n_steps: int = 2000, build_dir=None) -> list:
+    """What a communication step costs when there is nothing to integrate: the plant FMU at
+    rest (straight, hubs still, no input), its defaults, ``do_step(1e-3)`` and a read of the
+    last tip, as in ``release``; microseconds per step, and the integrator's steps per
+    communication step (from the plant library, the same integration)."""
+    from harness.build import build_plant
+    from harness.engine.fmu_instance import FMUInstance
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="flexarm_overhead_") as tmp:
+        for N in segments:
+            fmu = build_plant(2, N, "second-order", build_dir or tmp)
+            with FMUInstance(fmu, "overhead") as f:
+                f.initialize({})
+                for _ in range(20):
+                    f.do_step(COMM)
+                t0 = time.perf_counter()
+                for _ in range(n_steps):
+                    f.do_step(COMM)
+                    f.get(["x_tip[2]", "y_tip[2]"])
+                us = (time.perf_counter() - t0) / n_steps * 1e6
+            sim = PlantSimulator(ArmParameters(n_links=2, n_segments=N, discretization="second-order"))
+            sim.reset()
+            for _ in range(200):
+                sim.advance(COMM, PlantInputs.zeros(2, N))
+            steps = float(sim.stats[1]) / 200
+            rows.append({"N": N, "us_per_step": us, "integrator_steps_per_step": steps})
+            print(f"plant FMU 2x{N:<4d} at rest: {us:7.1f} us per communication step of {COMM:g} s "
+                  f"({us * 1e-6 / COMM:.3f} s per simulated s; {steps:.2f} integrator steps each, {sim.method})",
+                  flush=True)
+    return rows
+
+
 # ------------------------------------------------------------------ large bends, sliding hubs
 #: The cases of ``release``: (label, rad per spring of link 1 or None for the small bend of
 #: ``plant`` on both links, friction on).
@@ -146,13 +182,15 @@ def _fmu_release(fmu, start: dict, stop_time: float, tolerance=None):
         return time.perf_counter() - t0, np.array(tips), None
 
 
-def _library_release(N: int, per_spring, friction: bool, stop_time: float) -> tuple:
-    """The same integration in the plant library with the FMU's defaults: (method, counts per s)."""
+def _library_release(N: int, per_spring, friction: bool, stop_time: float, tolerance=None) -> tuple:
+    """The same integration in the plant library with the FMU's defaults (or its relative
+    ``tolerance``, absolute = tolerance / 100, as the FMU): (method, counts per s)."""
     from fmu_src import kernels
 
+    rtol = 1e-8 if tolerance is None else float(tolerance)
     kw = {} if friction else {"k_f": [0.0, 0.0]}
     params = ArmParameters(n_links=2, n_segments=N, discretization="second-order", **kw)
-    sim = PlantSimulator(params, rtol=1e-8, atol=1e-10, method="auto")
+    sim = PlantSimulator(params, rtol=rtol, atol=rtol / 100, method="auto")
     sim.reset(phi0=release_phi0(N, per_spring))
     u = PlantInputs.zeros(2, N)
     try:
@@ -163,7 +201,9 @@ def _library_release(N: int, per_spring, friction: bool, stop_time: float) -> tu
     return sim.method, {k: float(v) / stop_time for k, v in zip(kernels.STATS, sim.stats)}
 
 
-def release(segments, stop_time: float = 0.2, ref_tolerance: float = 1e-10, build_dir=None) -> list:
+def release(segments, stop_time: float = 0.2, ref_tolerance: float = 1e-10, build_dir=None, tolerance=None) -> list:
+    """The release cases; ``tolerance`` (None: the FMU's default) is the timed runs' FMU
+    ``tolerance``. The targets are for the FMU's defaults: at another tolerance they are not judged."""
     from harness.build import build_plant
 
     rows = []
@@ -173,12 +213,14 @@ def release(segments, stop_time: float = 0.2, ref_tolerance: float = 1e-10, buil
             _fmu_release(fmu, release_start(N, 0.0, True), 2 * COMM)  # loads the compiled kernels
             for label, per_spring, friction in RELEASE_CASES:
                 start = release_start(N, per_spring, friction)
-                wall, tips, failed = _fmu_release(fmu, start, stop_time)
-                method, counts = _library_release(N, per_spring, friction, stop_time)
+                wall, tips, failed = _fmu_release(fmu, start, stop_time, tolerance)
+                method, counts = _library_release(N, per_spring, friction, stop_time, tolerance)
                 ref_wall, ref, ref_failed = _fmu_release(fmu, start, stop_time, ref_tolerance)
                 err = _error(tips, ref) if failed is None and ref_failed is None else float("nan")
-                target = RELEASE_TARGETS.get(N) if (per_spring, friction) == (0.02, True) else None
+                target = RELEASE_TARGETS.get(N) if (per_spring, friction) == (0.02, True) and tolerance is None \
+                    else None
                 row = {"N": N, "case": label, "bend_rad_per_spring": per_spring, "friction": friction,
+                       "tolerance": tolerance,
                        "s_per_s": wall / stop_time, "target_s_per_s": target, "failed": failed, "method": method,
                        "counts_per_s": counts, "tip_error_rel_swing": err, "ref_tolerance": ref_tolerance,
                        "ref_s_per_s": ref_wall / stop_time, "ref_failed": ref_failed}
@@ -186,7 +228,8 @@ def release(segments, stop_time: float = 0.2, ref_tolerance: float = 1e-10, buil
                 c = counts
                 goal = "" if target is None else (f" (target {target:g}: "
                                                   f"{'met' if row['s_per_s'] <= target else 'NOT met'})")
-                print(f"release 2x{N:<4d} {label}, friction {'on ' if friction else 'off'}: "
+                at = "" if tolerance is None else f" at tolerance {tolerance:g}"
+                print(f"release 2x{N:<4d} {label}, friction {'on ' if friction else 'off'}{at}: "
                       f"{row['s_per_s']:7.3f} s per simulated s{goal} ({method}; per simulated s: {c['rhs']:.0f} rhs, "
                       f"{c['steps']:.0f} steps, {c['rejected']:.0f} rejected, {c['newton_iterations']:.0f} Newton "
                       f"iterations, {c['newton_failures']:.0f} failed, {c['jacobians']:.0f} Jacobians, "
@@ -345,7 +388,7 @@ def closed_loop(segments, stop_time: float = 2.0, ref_tolerance: float = 1e-9) -
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--part", nargs="*", default=["plant", "release", "mujoco", "closed-loop"],
-                    choices=["plant", "release", "mujoco", "closed-loop"])
+                    choices=["plant", "overhead", "release", "mujoco", "closed-loop"])
     ap.add_argument("--segments", nargs="*", type=int, default=None)
     ap.add_argument("--json", default=None, help="write the rows here")
     ap.add_argument("--ref-tolerance", type=float, default=1e-9,
@@ -353,6 +396,9 @@ def main():
     ap.add_argument("--release-ref-tolerance", type=float, default=1e-10,
                     help="FMU tolerance of the release cases' reference run (default 1e-10)")
     ap.add_argument("--release-time", type=float, default=0.2, help="simulated s of each release case (0.2)")
+    ap.add_argument("--release-tolerance", type=float, default=None,
+                    help="FMU tolerance of the timed release runs (default: the FMU's own, 1e-8); the targets "
+                         "are judged at the default only")
     args = ap.parse_args()
     out = {}
     if "plant" in args.part:
@@ -363,9 +409,11 @@ def main():
             k = fit_exponent([r["N"] for r in big], [r["s_per_s"] for r in big])
             out["plant_exponent"] = k
             print(f"plant FMU: growth exponent over N = {big[0]['N']}..{big[-1]['N']}: {k:.2f}")
+    if "overhead" in args.part:
+        out["overhead"] = step_overhead(args.segments or [4, 16, 64])
     if "release" in args.part:
         out["release"] = release(args.segments or [16, 64, 256], stop_time=args.release_time,
-                                 ref_tolerance=args.release_ref_tolerance)
+                                 ref_tolerance=args.release_ref_tolerance, tolerance=args.release_tolerance)
     if "mujoco" in args.part:
         out["mujoco"] = mujoco_comparison(args.segments or [4, 16, 32, 64])
     if "closed-loop" in args.part:

@@ -1,6 +1,7 @@
 """Which integrator ``method="auto"`` takes (:func:`choose_method`): DOPRI5 while the chain's
-highest rate lets an explicit method take long enough steps at a tight tolerance, else BDF5,
-decided when the first step is taken (:class:`fmu_src.plant.PlantSimulator`)."""
+highest rate lets an explicit method take long enough steps at a tight tolerance and, with the
+joint friction on, the communication steps are no longer than such a step; else BDF5, decided
+when the first step is taken (:class:`fmu_src.plant.PlantSimulator`)."""
 from __future__ import annotations
 
 import numpy as np
@@ -24,6 +25,19 @@ AUTO_EXPLICIT_STEP = 5e-4
 #: 376 us per step; at 1e-7, 0.022 against 0.029, 0.047 against 0.024, 338 against 268 us; at
 #: 1e-5, 0.020 against 0.022, 0.045 against 0.020, 389 against 191 us.
 AUTO_EXPLICIT_RTOL = 1e-7
+#: With the joint friction on, ``auto`` takes DOPRI5 only for communication steps up to
+#: :data:`AUTO_EXPLICIT_STEP`. While a hub slides, its friction state relaxes at
+#: ``k_f |dtheta| / tau_L`` (1e4 1/s at 1 rad/s with the paper's data), which holds DOPRI5 at
+#: about 2e-4 s whatever the chain; a communication step of a few such steps (torque coupling
+#: at 5e-5 s, where the inputs jump at every step and BDF5's history is of little use) is
+#: DOPRI5's, a longer one BDF5's. Measured on the straight scenario, 2 x 4, second-order, 2 s
+#: (``benchmarks/bench_cosim.py --integrator``, plant integration per macro step, two
+#: alternating pairs of runs): interface-gauss-seidel at 1e-2 s, BDF5 451 and 480 us against
+#: DOPRI5's 716 and 787; at 1e-3 s, 99 and 125 against 153 and 154; gauss-seidel at 5e-5 s,
+#: 98 and 118 against 31 and 41. The plant alone at 1e-3 s (released from 0.02 and 0.005 rad
+#: per spring of link 1, or the small bend of both) costs the same with either, BDF5 at 0.87
+#: to 1.05 times DOPRI5.
+AUTO_FRICTION_STEP = AUTO_EXPLICIT_STEP
 #: Above this many coordinates ``auto`` takes BDF5 without computing eigenvalues: such a
 #: chain is always stiff (about 200 bars in all).
 AUTO_DENSE_LIMIT = 200
@@ -74,12 +88,17 @@ def _one_blas_thread():
     return threadpool_limits(1, user_api="blas")
 
 
-def choose_method(model: ArmModel, q, compiled: bool, tip_K=None, tip_C=None, rtol: float = 1e-8) -> str:
-    """What ``method="auto"`` integrates with at relative tolerance ``rtol``: ``DOPRI5`` for a
-    chain whose highest rate (:func:`highest_rate`) lets an explicit method take steps of at
-    least :data:`AUTO_EXPLICIT_STEP`, at tolerances tighter than :data:`AUTO_EXPLICIT_RTOL`;
-    else ``BDF5`` (``LSODA`` without numba)."""
+def choose_method(model: ArmModel, q, compiled: bool, tip_K=None, tip_C=None, rtol: float = 1e-8,
+                  step=None) -> str:
+    """What ``method="auto"`` integrates with at relative tolerance ``rtol`` and communication
+    steps of ``step`` seconds (None: not known): ``DOPRI5`` for a chain whose highest rate
+    (:func:`highest_rate`) lets an explicit method take steps of at least
+    :data:`AUTO_EXPLICIT_STEP`, at tolerances tighter than :data:`AUTO_EXPLICIT_RTOL`, and, if
+    a joint's friction is on, for steps of at most :data:`AUTO_FRICTION_STEP`; else ``BDF5``
+    (``LSODA`` without numba)."""
+    friction = bool(np.any(np.asarray(model.params.k_f) > 0))
     if (rtol < AUTO_EXPLICIT_RTOL and model.n_q <= AUTO_DENSE_LIMIT
+            and not (friction and step is not None and step > AUTO_FRICTION_STEP)
             and 3.3 / highest_rate(model, q, tip_K, tip_C) >= AUTO_EXPLICIT_STEP):
         return "DOPRI5"
     return "BDF5" if compiled else "LSODA"

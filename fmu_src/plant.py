@@ -33,13 +33,14 @@ from scipy import integrate as _scipy_integrate
 from . import kernels as _kernels
 from .friction import friction_terms
 from .inputs import InterfaceSprings, PlantInputs
-from .method_choice import AUTO_DENSE_LIMIT, AUTO_EXPLICIT_RTOL, AUTO_EXPLICIT_STEP, choose_method, highest_rate
+from .method_choice import AUTO_DENSE_LIMIT, AUTO_EXPLICIT_RTOL, AUTO_EXPLICIT_STEP, AUTO_FRICTION_STEP, \
+    choose_method, highest_rate
 from .model import ArmModel
 from .parameters import ArmParameters
 from .plant_ledger import PlantLedger
 
-__all__ = ["AUTO_DENSE_LIMIT", "AUTO_EXPLICIT_RTOL", "AUTO_EXPLICIT_STEP", "COMPILED_ONLY", "DEFAULT_MAX_STEPS",
-           "DEFAULT_MAX_STEP_WALL_TIME", "IntegrationError", "InterfaceSprings", "MAX_STEPS_LIMIT", "METHODS",
+__all__ = ["AUTO_DENSE_LIMIT", "AUTO_EXPLICIT_RTOL", "AUTO_EXPLICIT_STEP", "AUTO_FRICTION_STEP", "COMPILED_ONLY",
+           "DEFAULT_MAX_STEPS", "DEFAULT_MAX_STEP_WALL_TIME", "IntegrationError", "InterfaceSprings", "MAX_STEPS_LIMIT", "METHODS",
            "MIN_RELATIVE_STEP", "PlantInputs", "PlantSimulator", "StepTimeout", "choose_method", "highest_rate",
            "memory_estimate"]
 
@@ -53,8 +54,8 @@ __all__ = ["AUTO_DENSE_LIMIT", "AUTO_EXPLICIT_RTOL", "AUTO_EXPLICIT_STEP", "COMP
 #: ``BDF5``, variable-order BDF (orders 1-5, scipy's BDF formulas), and ``RADAU5``,
 #: implicit Radau IIA of order 5, L-stable: steps set by accuracy, with the Newton
 #: matrix factored in O(N) by the chain's recursion; the methods for many segments.
-#: ``auto`` (the default) picks DOPRI5 or BDF5 from the chain's stiffness and the tolerance
-#: when the first step is taken (:func:`choose_method`).
+#: ``auto`` (the default) picks DOPRI5 or BDF5 from the chain's stiffness, the tolerance and,
+#: with the friction on, the communication step when the first step is taken (:func:`choose_method`).
 #: The others are scipy.integrate.solve_ivp methods, restarted at every step:
 #: LSODA switches between non-stiff Adams and stiff BDF by itself; Radau and BDF
 #: are implicit.
@@ -371,7 +372,7 @@ class PlantSimulator(PlantLedger):
             itf = u.interface
             self.method = choose_method(self.model, self.q, self.compiled,
                                         None if itf is None else itf.K, None if itf is None else itf.C,
-                                        rtol=self.rtol)
+                                        rtol=self.rtol, step=h)
         if self.method in ("DOPRI5", "RADAU5", "BDF5") and self.compiled:
             if u is not self._u_data_of:
                 self._u_data = _kernels.input_data(u, self.params.n_links)

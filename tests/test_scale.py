@@ -11,8 +11,8 @@ import pytest
 
 from fmu_src import kernels
 from fmu_src.parameters import ArmParameters
-from fmu_src.plant import (AUTO_EXPLICIT_RTOL, AUTO_EXPLICIT_STEP, InterfaceSprings, PlantInputs, PlantSimulator,
-                           choose_method, highest_rate)
+from fmu_src.plant import (AUTO_EXPLICIT_RTOL, AUTO_EXPLICIT_STEP, AUTO_FRICTION_STEP, InterfaceSprings, PlantInputs,
+                           PlantSimulator, choose_method, highest_rate)
 
 BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
 needs_numba = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba not available")
@@ -44,11 +44,21 @@ def test_auto_is_explicit_for_few_segments_and_bdf5_for_many():
     for N in (4, 8, 16):
         sim = PlantSimulator(ArmParameters(n_links=2, n_segments=N, discretization="second-order"))
         assert sim.method is None and sim.requested_method == "auto"
-        sim.advance(1e-3)
+        sim.advance(5e-5)  # the torque coupling's step
         methods[N] = sim.method
         sim.reset()
         assert sim.method is None  # chosen again at the next first step
     assert methods == {4: "DOPRI5", 8: "BDF5", 16: "BDF5"}
+    # With the friction on, a communication step longer than a sliding friction state lets
+    # DOPRI5 take goes to BDF5; without friction the chain alone decides.
+    for k_f, expected in ((1000.0, "BDF5"), (0.0, "DOPRI5")):
+        sim = PlantSimulator(ArmParameters(n_links=2, n_segments=4, discretization="second-order", k_f=[k_f, k_f]))
+        sim.advance(1e-3)
+        assert sim.method == expected, (k_f, sim.method)
+    m4 = PlantSimulator(ArmParameters(n_links=2, n_segments=4)).model
+    assert choose_method(m4, np.zeros(m4.n_q), True, step=AUTO_FRICTION_STEP) == "DOPRI5"
+    assert choose_method(m4, np.zeros(m4.n_q), True, step=1.01 * AUTO_FRICTION_STEP) == "BDF5"
+    assert choose_method(m4, np.zeros(m4.n_q), True) == "DOPRI5"  # step not known
     # The rule: an explicit step limit of 3.3 / |lambda|_max against AUTO_EXPLICIT_STEP.
     p4 = PlantSimulator(ArmParameters(n_links=2, n_segments=4)).model
     assert 3.3 / highest_rate(p4, np.zeros(p4.n_q)) > AUTO_EXPLICIT_STEP
