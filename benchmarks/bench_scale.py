@@ -98,8 +98,9 @@ def plant_fmu(segments, stop_time: float = 1.0, build_dir=None) -> list:
 def step_overhead(segments, n_steps: int = 2000, build_dir=None) -> list:
     """What a communication step costs when there is nothing to integrate: the plant FMU at
     rest (straight, hubs still, no input), its defaults, ``do_step(1e-3)`` and a read of the
-    last tip, as in ``release``; microseconds per step, and the integrator's steps per
-    communication step (from the plant library, the same integration)."""
+    last tip, as in ``release``; microseconds per step of wall time and of this thread's CPU
+    time (the FMU runs in it; what other processes take from the core is not in it), and the
+    integrator's steps per communication step (from the plant library, the same integration)."""
     from harness.build import build_plant
     from harness.engine.fmu_instance import FMUInstance
 
@@ -111,20 +112,21 @@ def step_overhead(segments, n_steps: int = 2000, build_dir=None) -> list:
                 f.initialize({})
                 for _ in range(20):
                     f.do_step(COMM)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 for _ in range(n_steps):
                     f.do_step(COMM)
                     f.get(["x_tip[2]", "y_tip[2]"])
                 us = (time.perf_counter() - t0) / n_steps * 1e6
+                cpu_us = (time.thread_time() - c0) / n_steps * 1e6
             sim = PlantSimulator(ArmParameters(n_links=2, n_segments=N, discretization="second-order"))
             sim.reset()
             for _ in range(200):
                 sim.advance(COMM, PlantInputs.zeros(2, N))
             steps = float(sim.stats[1]) / 200
-            rows.append({"N": N, "us_per_step": us, "integrator_steps_per_step": steps})
+            rows.append({"N": N, "us_per_step": us, "cpu_us_per_step": cpu_us, "integrator_steps_per_step": steps})
             print(f"plant FMU 2x{N:<4d} at rest: {us:7.1f} us per communication step of {COMM:g} s "
-                  f"({us * 1e-6 / COMM:.3f} s per simulated s; {steps:.2f} integrator steps each, {sim.method})",
-                  flush=True)
+                  f"({cpu_us:.1f} us of CPU; {us * 1e-6 / COMM:.3f} s per simulated s; {steps:.2f} integrator steps "
+                  f"each, {sim.method})", flush=True)
     return rows
 
 

@@ -81,6 +81,8 @@ class PlantLedger:
         springs' tip forces (``sum_i J_i^T f_i``, mapped as the controller maps its law:
         ``M_ij = sum_{k>=j} Q_Phi_ik``)."""
         n, N = self.params.n_links, self.params.n_segments
+        if not self.interface_average.any():  # no interface springs acted (the common case: no map needed)
+            return np.zeros(n), np.zeros((n, N))
         Qz = np.zeros(self.n_q)
         Qz[n:] = self.interface_average
         Q = self.model.T.T @ Qz

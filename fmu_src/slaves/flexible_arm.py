@@ -259,7 +259,11 @@ class FlexibleArmModel(ModelSlave):
         # now (if they are valid: a refused step leaves the last good inputs in place, and the
         # outputs stay finite); after it, with the anchor path the last step ended on, which
         # the inputs set since do not change (PlantSimulator.interface_energy).
-        if self.plant.anchor_path is None:
+        # (The inputs are read again only where they can hold interface springs: without them
+        # the springs' energy is 0 whatever the other inputs, and reading them every time the
+        # outputs are asked for was a third of their cost.)
+        if self.plant.anchor_path is None and (self.plant.inputs.interface is not None
+                                               or self.value("K_if").any() or self.value("C_if").any()):
             inputs = self._inputs()
             try:
                 inputs.check_finite()
