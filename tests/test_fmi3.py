@@ -2,6 +2,7 @@
 FMU states that round-trip bit for bit, bad input refused without harming the host."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -10,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fmu_src.kernels.runtime import cache_dir as kernel_cache_dir
 from harness.build import build_system
 from harness.engine.fmu_instance import FMUError, FMUInstance
 from harness.engine.master import cosimulate
@@ -193,6 +195,9 @@ def test_without_a_cxx_compiler_the_build_keeps_pythonfmu3s_binary_and_says_so(t
     from harness.engine.fmi3_binary import Fmi3BinaryWarning
 
     monkeypatch.setenv("FLEXARM_CXX", "/bin/false")  # compiling fails
+    # a build cache of its own (no guard binary made before is found), the kernels' machine code
+    # where it always is (compiling it again in every fuzzed process took most of the time)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", os.path.dirname(kernel_cache_dir()))
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

@@ -1,10 +1,12 @@
 """Random FMI call sequences on both FMUs, each in a child process: no crash, no hang, no NaN
 after an OK status, the host left as it was (harness.testing.fmi_fuzz). ``benchmarks/fuzz_fmi.py`` runs
 the long campaigns."""
+import os
 import warnings
 
 import pytest
 
+from fmu_src.kernels.runtime import cache_dir as kernel_cache_dir
 from harness.build import GuardMissingWarning, build_plant
 from harness.testing.fmi_fuzz import OUTCOMES, campaign, extracted
 
@@ -33,6 +35,9 @@ def test_the_fuzzer_finds_the_crashes_of_an_fmu_without_the_guard(fuzz_targets, 
     """Without a C compiler the build falls back to pythonfmu's own binary, and says so; the same
     fuzzer then crashes it (what it exists to catch)."""
     monkeypatch.setenv("FLEXARM_CC", "/bin/false")  # compiling fails: no guard
+    # a build cache of its own (no guard binary made before is found), the kernels' machine code
+    # where it always is (compiling it again in every fuzzed process took most of the time)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", os.path.dirname(kernel_cache_dir()))
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
