@@ -290,7 +290,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="inverse-kinematics branch of the desired joint positions (default: -1, theta_2 <= 0)")
     s.add_argument("--integrator", choices=METHODS, default=None,
                    help="the plant FMU's step integrator (default: auto, DOPRI5 or BDF5 from the chain's "
-                        "stiffness and the tolerance)")
+                        "stiffness, the tolerance and, with the friction on, the communication step)")
     s.add_argument("--tolerance", type=float, default=None,
                    help="the plant FMU's relative integration tolerance, in (0, 1) (default: 1e-8; absolute = "
                         "tolerance / 100)")

@@ -64,7 +64,8 @@ class Scenario:
     n_segments: int = 4
     discretization: str = "paper"
     #: The plant FMU's step integrator (``fmu_src.plant.METHODS``); ``auto`` picks DOPRI5 or
-    #: BDF5 from the chain's stiffness, with the interface springs if the coupling hands them across.
+    #: BDF5 from the chain's stiffness (with the interface springs if the coupling hands them
+    #: across), the tolerance and, with the friction on, the communication step.
     integrator: str = "auto"
     #: The plant FMU's relative tolerance (absolute = tolerance / 100).
     tolerance: float = 1e-8

@@ -23,7 +23,7 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTH
 #: Plain ```sh blocks that this test does not run, by (file, first command), and what runs them.
 RUN_ELSEWHERE = {
     ("README.md", "pip install -e '.[test]' && flexarm verify"): ".ci/run (the install) and tests/test_checks.py",
-    ("README.md", "python -m pytest -q -n 2"): ".ci/run",
+    ("README.md", "python -m pytest -q -n 2 --dist loadgroup"): ".ci/run",
     ("docs/sweep.md", "flexarm sweep examples/sweeps/payload_gain.toml --out payload"): "tests/test_sweep.py",
     ("docs/sweep.md", "dask scheduler --port 8786"): "tests/test_sweep.py",
     ("docs/cli.md", "flexarm build --links 2 --segments 4 --out fmus"): "tests/test_cosim_cli.py",
@@ -87,6 +87,9 @@ def workdir(tmp_path_factory):
     return d
 
 
+# The commands build on each other's files (a build, then a simulation of what it wrote) in one
+# folder: with ``-n 2 --dist loadgroup`` (the README's command) they all run in one worker, in order.
+@pytest.mark.xdist_group("docs_commands")
 @pytest.mark.parametrize("path, line", RUNNABLE, ids=[f"{p}:{ln[:60]}" for p, ln in RUNNABLE])
 def test_the_command_runs(path, line, workdir):
     cmd = shlex.split(line)

@@ -101,7 +101,8 @@ class FlexibleArmModel(ModelSlave):
                      "relative tolerance of the step integrator (absolute = tolerance/100)")
         self.declare_string("integrator", "auto",
                             f"step integrator, one of {', '.join(METHODS)} (auto: DOPRI5 or BDF5, by the chain's "
-                            "stiffness and the tolerance; see fmu_src.plant.METHODS)")
+                            "stiffness, the tolerance and, with the friction on, the communication step; see "
+                            "fmu_src.plant.METHODS)")
         self.declare_integer("max_steps", DEFAULT_MAX_STEPS,
                              f"most integrator steps (accepted and rejected) in one doStep, 1 to {MAX_STEPS_LIMIT}; "
                              "a step that needs more is discarded (fmi2Discard / fmi3Discard) with the state "
