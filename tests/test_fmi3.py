@@ -195,8 +195,8 @@ def test_without_a_cxx_compiler_the_build_keeps_pythonfmu3s_binary_and_says_so(t
     from harness.engine.fmi3_binary import Fmi3BinaryWarning
 
     monkeypatch.setenv("FLEXARM_CXX", "/bin/false")  # compiling fails
-    # a build cache of its own (no guard binary made before is found), the kernels' machine code
-    # where it always is (compiling it again in every fuzzed process took most of the time)
+    # a build cache of its own (no binary built before is found), the kernels' machine code where
+    # it always is (compiled again from scratch, this test alone took a minute instead of a second)
     monkeypatch.setenv("NUMBA_CACHE_DIR", os.path.dirname(kernel_cache_dir()))
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     with warnings.catch_warnings(record=True) as caught:
