@@ -40,9 +40,9 @@ from .parameters import ArmParameters
 from .plant_ledger import PlantLedger
 
 __all__ = ["AUTO_DENSE_LIMIT", "AUTO_EXPLICIT_RTOL", "AUTO_EXPLICIT_STEP", "AUTO_FRICTION_STEP", "COMPILED_ONLY",
-           "DEFAULT_MAX_STEPS", "DEFAULT_MAX_STEP_WALL_TIME", "IntegrationError", "InterfaceSprings", "MAX_STEPS_LIMIT",
-           "METHODS", "MIN_RELATIVE_STEP", "PlantInputs", "PlantSimulator", "StepTimeout", "choose_method", "highest_rate",
-           "memory_estimate"]
+           "DEFAULT_MAX_STEPS", "DEFAULT_MAX_STEP_WALL_TIME", "IntegrationError", "InterfaceSprings",
+           "MAX_STEPS_LIMIT", "METHODS", "MIN_RELATIVE_STEP", "PlantInputs", "PlantSimulator", "StepTimeout",
+           "choose_method", "highest_rate", "memory_estimate"]
 
 #: Integration methods offered. ``DOPRI5``, ``BDF5`` and ``RADAU5`` are the project's
 #: own, compiled (:mod:`fmu_src.kernels`), and carry their state (step size; BDF5 also
