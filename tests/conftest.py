@@ -34,6 +34,20 @@ def pytest_collection_modifyitems(session, config, items):
     items.sort(key=lambda item: _first_rank(item.nodeid))
 
 
+@pytest.fixture
+def own_build_cache(tmp_path, monkeypatch):
+    """A build cache of the test's own (no guard or binary built before is found), the kernels'
+    machine code where it always is: a temporary ``XDG_CACHE_HOME`` alone would move that too,
+    and every process would compile the kernels again (a minute for the FMI 3.0 fallback test,
+    most of the unguarded fuzz campaign's 19 to 51 s)."""
+    import os
+
+    from fmu_src.kernels.runtime import cache_dir
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", os.path.dirname(cache_dir()))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+
+
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("fmus")

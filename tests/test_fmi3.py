@@ -2,7 +2,6 @@
 FMU states that round-trip bit for bit, bad input refused without harming the host."""
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import textwrap
@@ -11,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_src.kernels.runtime import cache_dir as kernel_cache_dir
 from harness.build import build_system
 from harness.engine.fmu_instance import FMUError, FMUInstance
 from harness.engine.master import cosimulate
@@ -183,7 +181,7 @@ def test_a_step_whose_derivatives_are_not_finite_is_refused_at_once(systems, tmp
     assert all(float(ln[3]) < 1.0 and ln[4] == "True" and float(ln[5]) == -0.07 for ln in lines), lines
 
 
-def test_without_a_cxx_compiler_the_build_keeps_pythonfmu3s_binary_and_says_so(tmp_path, monkeypatch):
+def test_without_a_cxx_compiler_the_build_keeps_pythonfmu3s_binary_and_says_so(tmp_path, monkeypatch, own_build_cache):
     """The fallback: pythonfmu3's own binary (with a warning), which still runs the plant, starting
     where the first step does since it drops startTime."""
     import warnings
@@ -195,10 +193,6 @@ def test_without_a_cxx_compiler_the_build_keeps_pythonfmu3s_binary_and_says_so(t
     from harness.engine.fmi3_binary import Fmi3BinaryWarning
 
     monkeypatch.setenv("FLEXARM_CXX", "/bin/false")  # compiling fails
-    # a build cache of its own (no binary built before is found), the kernels' machine code where
-    # it always is (compiled again from scratch, this test alone took a minute instead of a second)
-    monkeypatch.setenv("NUMBA_CACHE_DIR", os.path.dirname(kernel_cache_dir()))
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fmu = build_plant(1, 2, "paper", tmp_path, fmi_version=3)

@@ -1,12 +1,10 @@
 """Random FMI call sequences on both FMUs, each in a child process: no crash, no hang, no NaN
 after an OK status, the host left as it was (harness.testing.fmi_fuzz). ``benchmarks/fuzz_fmi.py`` runs
 the long campaigns."""
-import os
 import warnings
 
 import pytest
 
-from fmu_src.kernels.runtime import cache_dir as kernel_cache_dir
 from harness.build import GuardMissingWarning, build_plant
 from harness.testing.fmi_fuzz import OUTCOMES, campaign, extracted
 
@@ -31,14 +29,10 @@ def test_fuzzed_call_sequences_neither_crash_nor_hang_nor_return_nan(fuzz_target
     assert result["calls"] > 2 * SEQUENCES_PER_FMU * 25  # the sequences ran, call after call
 
 
-def test_the_fuzzer_finds_the_crashes_of_an_fmu_without_the_guard(fuzz_targets, tmp_path, monkeypatch):
+def test_the_fuzzer_finds_the_crashes_of_an_fmu_without_the_guard(fuzz_targets, tmp_path, monkeypatch, own_build_cache):
     """Without a C compiler the build falls back to pythonfmu's own binary, and says so; the same
     fuzzer then crashes it (what it exists to catch)."""
     monkeypatch.setenv("FLEXARM_CC", "/bin/false")  # compiling fails: no guard
-    # a build cache of its own (no guard binary made before is found), the kernels' machine code
-    # where it always is (compiling it again in every fuzzed process took most of the time)
-    monkeypatch.setenv("NUMBA_CACHE_DIR", os.path.dirname(kernel_cache_dir()))
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fmu = build_plant(2, 4, "paper", tmp_path)

@@ -157,11 +157,15 @@ class FlexibleArmModel(ModelSlave):
         self.failed_message = None
         self._publish()
 
+    def _interface_set(self) -> bool:
+        """Whether the inputs hold interface springs (a ``K_if`` or ``C_if`` not zero)."""
+        return bool(self.value("K_if").any() or self.value("C_if").any())
+
     def _inputs(self) -> PlantInputs:
         v = self.value
         itf = None
         K, C = v("K_if"), v("C_if")
-        if K.any() or C.any():
+        if self._interface_set():
             itf = InterfaceSprings(K.copy(), C.copy(), float(v("t_if")[()]), _pairs(v("x_if"), v("y_if")),
                                    _pairs(v("vx_if"), v("vy_if")), _pairs(v("ax_if"), v("ay_if")))
         return PlantInputs(v("tau").copy(), v("M").copy(),
@@ -263,8 +267,7 @@ class FlexibleArmModel(ModelSlave):
         # (The inputs are read again only where they can hold interface springs: without them
         # the springs' energy is 0 whatever the other inputs, and reading them every time the
         # outputs are asked for was a third of their cost.)
-        if self.plant.anchor_path is None and (self.plant.inputs.interface is not None
-                                               or self.value("K_if").any() or self.value("C_if").any()):
+        if self.plant.anchor_path is None and (self.plant.inputs.interface is not None or self._interface_set()):
             inputs = self._inputs()
             try:
                 inputs.check_finite()
